@@ -1,0 +1,29 @@
+"""LQR gains of the paper's area- and system-level problems (eqs. 10-11).
+
+Both layers have the model  dz/dt = B v  with z a scalar interaction variable,
+B = 1^(1 x N) (eqs. 8-9) and v the N control inputs (one per generator of the area, or one
+per area). With a state weight Q > 0 and diagonal cost weights R, the optimal feedback is
+v = -K z with K = R^-1 B^T P and P the stabilising solution of the Riccati equation
+0 = A^T P + P A - P B R^-1 B^T P + Q (A = 0). Since B is a row of ones, K_i is
+proportional to 1/R_i: the cheaper a unit, the larger its share.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import solve_continuous_are
+
+
+def integrator_lqr_gain(q: float, r_weights: np.ndarray) -> np.ndarray:
+    """Gains K (shape (N,)) of  min int(q z^2 + v^T R v) dt  s.t.  dz/dt = sum(v).
+
+    Solved with scipy.linalg.solve_continuous_are; the closed loop is dz/dt = -sum(K) z.
+    """
+    r_weights = np.asarray(r_weights, float)
+    if q <= 0 or np.any(r_weights <= 0):
+        raise ValueError(f"LQR weights must be positive (Q={q}, R={r_weights.tolist()})")
+    n = len(r_weights)
+    a = np.zeros((1, 1))
+    b = np.ones((1, n))
+    P = solve_continuous_are(a, b, np.array([[q]]), np.diag(r_weights))
+    return (np.diag(1.0 / r_weights) @ b.T @ P).ravel()

@@ -1,0 +1,100 @@
+"""Fixed-step implicit integration: 3-stage Radau IIA (order 5, L-stable, stiffly accurate).
+
+Fit for co-simulation: the plant is advanced over one control period with its inputs
+held, in a fixed number of equal steps, so every run takes the same steps. The stage
+equations are solved by simplified Newton with the analytic sparse Jacobian; the LU
+factorisation of I - h (A_rk kron J) is kept across steps and refreshed when Newton
+slows down, after a topology event, or when the step changes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+_S6 = np.sqrt(6.0)
+RADAU_C = np.array([(4 - _S6) / 10, (4 + _S6) / 10, 1.0])
+RADAU_A = np.array([
+    [(88 - 7 * _S6) / 360, (296 - 169 * _S6) / 1800, (-2 + 3 * _S6) / 225],
+    [(296 + 169 * _S6) / 1800, (88 + 7 * _S6) / 360, (-2 - 3 * _S6) / 225],
+    [(16 - _S6) / 36, (16 + _S6) / 36, 1 / 9],
+])
+
+Rhs = Callable[[float, np.ndarray, np.ndarray], np.ndarray]  # f(t, X (n,3), t_stages) -> (n,3)
+Jac = Callable[[float, np.ndarray], sp.spmatrix]
+
+
+class ConvergenceError(RuntimeError):
+    """Newton did not converge even with a fresh Jacobian and step halving."""
+
+
+class RadauStepper:
+    """Advance x by fixed steps of Radau IIA; keeps the factorisation between calls."""
+
+    def __init__(self, rhs: Rhs, jac: Jac, n: int, tol: float = 1e-10, max_iter: int = 7):
+        self.rhs, self.jac, self.n = rhs, jac, n
+        self.tol, self.max_iter = tol, max_iter
+        self._lu = None
+        self._h = None
+        self.stats = {"steps": 0, "newton_iterations": 0, "factorisations": 0, "rhs_calls": 0}
+
+    def invalidate(self) -> None:
+        """Forget the factorisation (call after a change of the plant's structure)."""
+        self._lu = None
+
+    def _factor(self, t: float, x: np.ndarray, h: float) -> None:
+        J = self.jac(t, x)
+        big = sp.identity(3 * self.n, format="csc") - h * sp.kron(RADAU_A, J, format="csc")
+        self._lu = spla.splu(big)
+        self._h = h
+        self.stats["factorisations"] += 1
+
+    def step(self, t: float, x: np.ndarray, h: float) -> np.ndarray:
+        """One step of size h from (t, x); returns x(t + h)."""
+        if self._lu is None or abs(self._h - h) > 1e-9 * h:
+            self._factor(t, x, h)
+        try:
+            return self._solve(t, x, h)
+        except ConvergenceError:
+            self._factor(t, x, h)
+            try:
+                return self._solve(t, x, h)
+            except ConvergenceError:
+                pass
+        half = 0.5 * h
+        if half < 1e-9:
+            raise ConvergenceError(f"Radau step failed at t = {t:.6f} s")
+        self.invalidate()
+        xm = self.step(t, x, half)
+        out = self.step(t + half, xm, half)
+        self.invalidate()
+        return out
+
+    def _solve(self, t: float, x: np.ndarray, h: float) -> np.ndarray:
+        n = self.n
+        # stage times, kept strictly inside (t, t + h): inputs that step at a step boundary
+        # are seen on the correct side whatever the rounding of t + h
+        ts = t + np.minimum(RADAU_C, 1.0 - 1e-9) * h
+        f0 = self.rhs(t, x[:, None], np.array([t]))[:, 0]
+        self.stats["rhs_calls"] += 1
+        Z = np.outer(f0, RADAU_C * h)  # predictor: explicit Euler to each stage
+        scale = self.tol * (1.0 + np.abs(x))
+        prev = np.inf
+        for it in range(self.max_iter):
+            F = self.rhs(t, x[:, None] + Z, ts)
+            self.stats["rhs_calls"] += 1
+            G = Z - h * F @ RADAU_A.T
+            dZ = self._lu.solve(-G.T.reshape(-1)).reshape(3, n).T
+            Z += dZ
+            self.stats["newton_iterations"] += 1
+            err = np.max(np.abs(dZ) / scale[:, None])
+            if err <= 1.0:
+                self.stats["steps"] += 1
+                return x + Z[:, 2]
+            if it > 0 and err > 0.9 * prev:
+                break
+            prev = err
+        raise ConvergenceError("Newton iteration of the Radau stages did not converge")

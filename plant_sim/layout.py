@@ -1,0 +1,82 @@
+"""Named slices of the one plant state vector (no bare ``x[3]`` anywhere else).
+
+Complex network quantities are stored as separate d and q blocks in the network
+reference frame, which rotates at the rated speed omega_0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from topology.case import Case
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where each state block lives in x. Block names follow the paper's symbols."""
+
+    n_gen: int
+    n_line: int
+    n_load: int
+    n_res: int
+    n_bus: int
+    delta: slice  # rotor angle delta_G, rad (eq. 1)
+    omega: slice  # rotor speed omega_G, pu
+    p_m: slice  # mechanical power deviation P_m, pu on S_b
+    valve: slice  # valve position a, pu
+    ig_d: slice  # generator internal-branch current, d axis, pu
+    ig_q: slice
+    il_d: slice  # line currents i_TL (eq. 3)
+    il_q: slice
+    iload_d: slice  # load currents i_L (eq. 2)
+    iload_q: slice
+    ires_d: slice  # inverter output current
+    ires_q: slice
+    vf_d: slice  # inverter's filtered voltage measurement
+    vf_q: slice
+    v_d: slice  # bus voltages
+    v_q: slice
+    n: int
+
+    @staticmethod
+    def of(case: Case) -> Layout:
+        sizes = [
+            ("delta", case.gens.n), ("omega", case.gens.n), ("p_m", case.gens.n),
+            ("valve", case.gens.n), ("ig_d", case.gens.n), ("ig_q", case.gens.n),
+            ("il_d", case.lines.n), ("il_q", case.lines.n),
+            ("iload_d", case.loads.n), ("iload_q", case.loads.n),
+            ("ires_d", case.res.n), ("ires_q", case.res.n),
+            ("vf_d", case.res.n), ("vf_q", case.res.n),
+            ("v_d", len(case.buses.ids)), ("v_q", len(case.buses.ids)),
+        ]
+        out, k = {}, 0
+        for name, m in sizes:
+            out[name] = slice(k, k + m)
+            k += m
+        return Layout(case.gens.n, case.lines.n, case.loads.n, case.res.n,
+                      len(case.buses.ids), n=k, **out)
+
+    def rows(self, name: str) -> np.ndarray:
+        """Integer indices of block ``name``."""
+        s = getattr(self, name)
+        return np.arange(s.start, s.stop)
+
+    def state_names(self, case: Case) -> list[str]:
+        """Human-readable name of every state, for participation factors and plots."""
+        names = [""] * self.n
+        blocks = [
+            ("delta", case.gens.ids, "delta"), ("omega", case.gens.ids, "omega"),
+            ("p_m", case.gens.ids, "P_m"), ("valve", case.gens.ids, "a"),
+            ("ig_d", case.gens.ids, "i_gd"), ("ig_q", case.gens.ids, "i_gq"),
+            ("il_d", case.lines.ids, "i_d"), ("il_q", case.lines.ids, "i_q"),
+            ("iload_d", case.loads.ids, "i_d"), ("iload_q", case.loads.ids, "i_q"),
+            ("ires_d", case.res.ids, "i_d"), ("ires_q", case.res.ids, "i_q"),
+            ("vf_d", case.res.ids, "vf_d"), ("vf_q", case.res.ids, "vf_q"),
+            ("v_d", case.buses.ids, "v_d"), ("v_q", case.buses.ids, "v_q"),
+        ]
+        for block, ids, sym in blocks:
+            for k, i in zip(self.rows(block), ids):
+                names[k] = f"{sym}[{i}]"
+        return names

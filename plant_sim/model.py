@@ -1,0 +1,321 @@
+"""The nonlinear dq-frame plant: eqs. (1)-(3) of the paper, assembled as one vectorized system.
+
+Per-unit system: powers, voltages and currents in pu on the case's S_b and bus nominal
+voltages; time in seconds; speeds in pu of omega_0 = 2*pi*f_0; angles in rad. The network
+reference frame rotates at omega_0, so an RL branch  L di/dt = -R i - j*omega_0*L*i + v
+(eqs. 2-3, with the frame speed as the paper's omega) becomes, with x = omega_0*L in pu,
+    di/dt = (omega_0/x) (v - r i) - j*omega_0*i.
+Bus voltages are states: (b/omega_0) dv/dt = sum(i_in) - g v - j*b*v, with b the bus
+capacitance (pi line charging + shunt). Generators are an EMF E*exp(j*delta) behind the
+branch r_a + j*x_d (docs/formulation.md says why).
+
+The right-hand side is ``A @ x + c + nonlinear(x) + input terms`` with A sparse and
+constant between topology events; the Jacobian is A plus a few analytic entries.
+Functions accept one state (n,) or several stacked as columns (n, k).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import scipy.sparse as sp
+
+from plant_sim.layout import Layout
+from plant_sim.powerflow import solve_power_flow
+from topology.case import Case
+
+# smallest X/R of an RL load (x_L >= LOAD_MIN_Q_RATIO * r_L); loads with less reactive
+# power get a shunt capacitor that supplies the difference at the operating point.
+LOAD_MIN_Q_RATIO = 0.1
+
+
+@dataclass(frozen=True)
+class Plant:
+    """Numeric parameters of the dynamic plant (system base) and its sparse linear part."""
+
+    case: Case
+    lay: Layout
+    omega0: float
+    # generators (eq. 1)
+    M: np.ndarray
+    D: np.ndarray
+    K_t: np.ndarray
+    T_u: np.ndarray
+    T_g: np.ndarray
+    r: np.ndarray
+    E: np.ndarray  # EMF magnitude, pu
+    p_ref: np.ndarray  # P_m^ref, pu
+    x_d: np.ndarray
+    r_a: np.ndarray
+    gen_bus: np.ndarray
+    # loads (eq. 2)
+    load_r: np.ndarray
+    load_x: np.ndarray
+    load_bus: np.ndarray
+    # lines (eq. 3)
+    line_on: np.ndarray
+    # buses
+    bus_g: np.ndarray
+    bus_b: np.ndarray  # total capacitance (line charging + shunts), pu
+    # renewables
+    res_p: np.ndarray
+    res_q: np.ndarray
+    res_tau_i: np.ndarray
+    res_tau_v: np.ndarray
+    res_bus: np.ndarray
+    # assembled linear part
+    A: sp.csr_matrix
+    A_load_v: sp.csr_matrix  # load-row coupling to bus voltage, times the load factor
+    c: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return self.lay.n
+
+
+def build_plant(case: Case) -> tuple[Plant, np.ndarray]:
+    """Solve the power flow, derive the dynamic parameters and the equilibrium state x0."""
+    op = solve_power_flow(case)
+    lay = Layout.of(case)
+    g, ln, ld, rs = case.gens, case.lines, case.loads, case.res
+    omega0 = case.omega0
+    v = op.v
+
+    # split each bus's generation among its generators: P by dispatch, Q by rating
+    s_gen = np.zeros(g.n, complex)
+    p_gen = g.p.copy()
+    for bus in np.unique(g.bus):
+        at = np.flatnonzero(g.bus == bus)
+        if g.slack in at:
+            others = at[at != g.slack]
+            p_gen[g.slack] = op.s_gen_bus[bus].real - p_gen[others].sum()
+        q_share = g.mva[at] / g.mva[at].sum()
+        s_gen[at] = p_gen[at] + 1j * op.s_gen_bus[bus].imag * q_share
+    vg = v[g.bus]
+    ig = np.conj(s_gen / vg)
+    emf = vg + (g.r_a + 1j * g.x_d) * ig
+    p_ref = (emf * np.conj(ig)).real
+
+    # RL loads matching the operating-point power at the solved voltage
+    vl = v[ld.bus]
+    q_rl = np.maximum(ld.q, LOAD_MIN_Q_RATIO * ld.p)
+    s_rl = ld.p + 1j * q_rl
+    z_load = np.abs(vl) ** 2 / np.conj(s_rl)
+    extra_b = np.zeros(len(case.buses.ids))
+    np.add.at(extra_b, ld.bus, (q_rl - ld.q) / np.abs(vl) ** 2)
+
+    bus_b = case.buses.shunt.imag + extra_b
+    np.add.at(bus_b, ln.f, 0.5 * ln.b / ln.tap**2)
+    np.add.at(bus_b, ln.t, 0.5 * ln.b)
+
+    plant = Plant(
+        case=case, lay=lay, omega0=omega0,
+        M=g.M, D=g.D, K_t=g.K_t, T_u=g.T_u, T_g=g.T_g, r=g.r,
+        E=np.abs(emf), p_ref=p_ref, x_d=g.x_d, r_a=g.r_a, gen_bus=g.bus,
+        load_r=z_load.real, load_x=z_load.imag, load_bus=ld.bus,
+        line_on=np.ones(ln.n, bool),
+        bus_g=case.buses.shunt.real, bus_b=bus_b,
+        res_p=rs.p, res_q=rs.q, res_tau_i=rs.tau_i, res_tau_v=rs.tau_v, res_bus=rs.bus,
+        A=sp.csr_matrix((lay.n, lay.n)), A_load_v=sp.csr_matrix((lay.n, lay.n)),
+        c=np.zeros(lay.n),
+    )
+    plant = assemble(plant)
+
+    x0 = np.zeros(lay.n)
+    x0[lay.delta] = np.angle(emf)
+    x0[lay.omega] = 1.0
+    x0[lay.ig_d], x0[lay.ig_q] = ig.real, ig.imag
+    il = (v[ln.f] / ln.tap - v[ln.t]) / (ln.r + 1j * ln.x)
+    x0[lay.il_d], x0[lay.il_q] = il.real, il.imag
+    iload = vl / z_load
+    x0[lay.iload_d], x0[lay.iload_q] = iload.real, iload.imag
+    ires = np.conj((rs.p + 1j * rs.q) / v[rs.bus])
+    x0[lay.ires_d], x0[lay.ires_q] = ires.real, ires.imag
+    x0[lay.vf_d], x0[lay.vf_q] = v[rs.bus].real, v[rs.bus].imag
+    x0[lay.v_d], x0[lay.v_q] = v.real, v.imag
+    return plant, x0
+
+
+def with_line_status(plant: Plant, line_on: np.ndarray) -> Plant:
+    """The plant with some lines out of service (A re-assembled)."""
+    return assemble(replace(plant, line_on=np.asarray(line_on, bool).copy()))
+
+
+def assemble(p: Plant) -> Plant:
+    """Build the sparse linear part A, the load-voltage coupling and the constant vector c."""
+    lay, w0, case = p.lay, p.omega0, p.case
+    rows: list[np.ndarray] = []
+    cols: list[np.ndarray] = []
+    vals: list[np.ndarray] = []
+
+    def put(r: np.ndarray, c: np.ndarray, v: np.ndarray | float) -> None:
+        r = np.asarray(r)
+        rows.append(r)
+        cols.append(np.asarray(c))
+        vals.append(np.broadcast_to(np.asarray(v, float), r.shape))
+
+    R = lay.rows
+    d, om, pm, a = R("delta"), R("omega"), R("p_m"), R("valve")
+    igd, igq = R("ig_d"), R("ig_q")
+    vd, vq = R("v_d"), R("v_q")
+    c = np.zeros(lay.n)
+
+    # eq. (1): generator and primary governor
+    put(d, om, w0)
+    c[d] = -w0
+    put(om, pm, 1 / p.M)
+    put(om, om, -p.D / p.M)
+    c[om] = (p.p_ref + p.D) / p.M
+    put(pm, pm, -1 / p.T_u)
+    put(pm, a, p.K_t / p.T_u)
+    put(a, a, -p.r / p.T_g)
+    put(a, om, -1 / p.T_g)
+    c[a] = 1 / p.T_g
+
+    def branch(rd, rq, r_, x_, vd_from, vq_from, scale_from):
+        """RL branch rows: di/dt = (w0/x)(v_from*scale - r i) - j w0 i (v_to added by caller)."""
+        put(rd, rd, -w0 * r_ / x_)
+        put(rd, rq, w0)
+        put(rq, rq, -w0 * r_ / x_)
+        put(rq, rd, -w0)
+        if vd_from is not None:
+            put(rd, vd_from, w0 / x_ * scale_from)
+            put(rq, vq_from, w0 / x_ * scale_from)
+
+    # generator internal branch EMF -> bus (EMF term is nonlinear, see rhs)
+    branch(igd, igq, p.r_a, p.x_d, None, None, 1.0)
+    put(igd, vd[p.gen_bus], -w0 / p.x_d)
+    put(igq, vq[p.gen_bus], -w0 / p.x_d)
+
+    # lines (eq. 3), from side behind an ideal transformer of ratio tap
+    ln = case.lines
+    on = p.line_on
+    ild, ilq = R("il_d"), R("il_q")
+    branch(ild, ilq, ln.r, ln.x, None, None, 1.0)
+    put(ild[on], vd[ln.f[on]], (w0 / ln.x / ln.tap)[on])
+    put(ilq[on], vq[ln.f[on]], (w0 / ln.x / ln.tap)[on])
+    put(ild[on], vd[ln.t[on]], -(w0 / ln.x)[on])
+    put(ilq[on], vq[ln.t[on]], -(w0 / ln.x)[on])
+
+    # loads (eq. 2): bus -> ground; voltage coupling kept apart so a load factor can scale it
+    lrd, lrq = R("iload_d"), R("iload_q")
+    branch(lrd, lrq, p.load_r, p.load_x, None, None, 1.0)
+    A_lv = sp.coo_matrix(
+        (np.concatenate([w0 / p.load_x, w0 / p.load_x]),
+         (np.concatenate([lrd, lrq]), np.concatenate([vd[p.load_bus], vq[p.load_bus]]))),
+        shape=(lay.n, lay.n)).tocsr()
+
+    # renewable: current-loop lag (reference is nonlinear) and voltage filter
+    rd, rq, fd, fq = R("ires_d"), R("ires_q"), R("vf_d"), R("vf_q")
+    put(rd, rd, -1 / p.res_tau_i)
+    put(rq, rq, -1 / p.res_tau_i)
+    put(fd, fd, -1 / p.res_tau_v)
+    put(fq, fq, -1 / p.res_tau_v)
+    put(fd, vd[p.res_bus], 1 / p.res_tau_v)
+    put(fq, vq[p.res_bus], 1 / p.res_tau_v)
+
+    # bus voltages: (b/w0) dv/dt = sum(i_in) - g v - j b v
+    kb = w0 / p.bus_b
+    put(vd, vd, -kb * p.bus_g)
+    put(vq, vq, -kb * p.bus_g)
+    put(vd, vq, w0)
+    put(vq, vd, -w0)
+    put(vd[p.gen_bus], igd, kb[p.gen_bus])
+    put(vq[p.gen_bus], igq, kb[p.gen_bus])
+    put(vd[ln.f[on]], ild[on], -(kb[ln.f] / ln.tap)[on])
+    put(vq[ln.f[on]], ilq[on], -(kb[ln.f] / ln.tap)[on])
+    put(vd[ln.t[on]], ild[on], kb[ln.t][on])
+    put(vq[ln.t[on]], ilq[on], kb[ln.t][on])
+    put(vd[p.load_bus], lrd, -kb[p.load_bus])
+    put(vq[p.load_bus], lrq, -kb[p.load_bus])
+    put(vd[p.res_bus], rd, kb[p.res_bus])
+    put(vq[p.res_bus], rq, kb[p.res_bus])
+
+    A = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(lay.n, lay.n)).tocsr()
+    A.sum_duplicates()
+    return replace(p, A=A, A_load_v=A_lv, c=c)
+
+
+def electrical_power(p: Plant, x: np.ndarray) -> np.ndarray:
+    """P_e of each generator: Re(E e^{j delta} conj(i_g)), pu (shape (n_gen,) or (n_gen, k))."""
+    lay = p.lay
+    E = p.E if x.ndim == 1 else p.E[:, None]
+    dl = x[lay.delta]
+    return E * (np.cos(dl) * x[lay.ig_d] + np.sin(dl) * x[lay.ig_q])
+
+
+def rhs(p: Plant, x: np.ndarray, u: np.ndarray, load_scale: np.ndarray,
+        res_scale: np.ndarray) -> np.ndarray:
+    """dx/dt of the plant for state(s) x with inputs held.
+
+    u: governor input u_AGC per generator (pu speed, eq. 1), shape (n_gen,).
+    load_scale: factor on every load's admittance (1 = operating point), (n_load,) or (n_load, k).
+    res_scale: factor on every renewable's active power, (n_res,) or (n_res, k).
+    """
+    lay = p.lay
+    col = (lambda a: a) if x.ndim == 1 else (lambda a: a[:, None] if a.ndim == 1 else a)
+    dx = p.A @ x
+    dx += col(p.c)
+    dx[lay.valve] += col(u / p.T_g)
+    # loads: voltage coupling times the load factor (eq. 2 with L, R scaled by 1/factor)
+    ls = col(np.asarray(load_scale, float))
+    coupling = p.A_load_v @ x
+    dx[lay.iload_d] += ls * coupling[lay.iload_d]
+    dx[lay.iload_q] += ls * coupling[lay.iload_q]
+    # generator EMF and electrical power (the nonlinearity P_e = f_1 of eq. 1)
+    dl = x[lay.delta]
+    cs, sn = np.cos(dl), np.sin(dl)
+    E, Mi, kx = col(p.E), col(1 / p.M), col(p.omega0 / p.x_d)
+    pe = E * (cs * x[lay.ig_d] + sn * x[lay.ig_q])
+    dx[lay.omega] -= pe * Mi
+    dx[lay.ig_d] += kx * E * cs
+    dx[lay.ig_q] += kx * E * sn
+    # renewable current reference conj(S)/conj(v_f)
+    if lay.n_res:
+        P = col(p.res_p) * col(np.asarray(res_scale, float))
+        Q = col(p.res_q)
+        vfd, vfq = x[lay.vf_d], x[lay.vf_q]
+        m2 = vfd**2 + vfq**2
+        ti = col(p.res_tau_i)
+        dx[lay.ires_d] += (P * vfd + Q * vfq) / m2 / ti
+        dx[lay.ires_q] += (P * vfq - Q * vfd) / m2 / ti
+    return dx
+
+
+def jacobian(p: Plant, x: np.ndarray, load_scale: np.ndarray,
+             res_scale: np.ndarray) -> sp.csr_matrix:
+    """Analytic sparse Jacobian d(rhs)/dx at a single state x (n,)."""
+    lay = p.lay
+    R = lay.rows
+    rows, cols, vals = [], [], []
+    dl = x[lay.delta]
+    cs, sn = np.cos(dl), np.sin(dl)
+    igd, igq = x[lay.ig_d], x[lay.ig_q]
+    d, om = R("delta"), R("omega")
+    rows += [om, om, om, R("ig_d"), R("ig_q")]
+    cols += [d, R("ig_d"), R("ig_q"), d, d]
+    kx = p.omega0 / p.x_d
+    vals += [-p.E * (-sn * igd + cs * igq) / p.M, -p.E * cs / p.M, -p.E * sn / p.M,
+             -kx * p.E * sn, kx * p.E * cs]
+    if lay.n_res:
+        P = p.res_p * np.asarray(res_scale, float)
+        Q = p.res_q
+        vfd, vfq = x[lay.vf_d], x[lay.vf_q]
+        m2 = vfd**2 + vfq**2
+        ird = (P * vfd + Q * vfq) / m2
+        irq = (P * vfq - Q * vfd) / m2
+        ti = p.res_tau_i
+        rd, rq, fd, fq = R("ires_d"), R("ires_q"), R("vf_d"), R("vf_q")
+        rows += [rd, rd, rq, rq]
+        cols += [fd, fq, fd, fq]
+        vals += [(P / m2 - 2 * vfd * ird / m2) / ti, (Q / m2 - 2 * vfq * ird / m2) / ti,
+                 (-Q / m2 - 2 * vfd * irq / m2) / ti, (P / m2 - 2 * vfq * irq / m2) / ti]
+    J_nl = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                         shape=(lay.n, lay.n))
+    ls = np.asarray(load_scale, float)
+    row_scale = np.zeros(lay.n)
+    row_scale[lay.iload_d] = ls
+    row_scale[lay.iload_q] = ls
+    return (p.A + sp.diags(row_scale) @ p.A_load_v + J_nl).tocsr()

@@ -1,0 +1,96 @@
+"""AC power flow (Newton-Raphson, polar) giving the operating point the dynamic state starts from.
+
+Generator buses are PV at the generator's ``v_set`` (the slack generator's bus is the
+angle reference), loads and renewables are constant-power injections, line charging,
+taps and bus shunts enter the bus admittance matrix exactly as the dynamic network sees
+them, so the initialised dynamic state is an equilibrium.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from topology.case import Case
+
+
+class PowerFlowError(RuntimeError):
+    """The power flow did not converge."""
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    v: np.ndarray  # complex bus voltage, pu
+    s_gen_bus: np.ndarray  # complex generation injected at each bus, pu
+    iterations: int
+
+
+def admittance_matrix(case: Case, in_service: np.ndarray | None = None) -> sp.csr_matrix:
+    """Bus admittance matrix Y (pu on S_b) of the pi-model lines, taps and bus shunts."""
+    ln = case.lines
+    on = np.ones(ln.n, bool) if in_service is None else in_service
+    y = 1.0 / (ln.r + 1j * ln.x)
+    t = ln.tap
+    ff = (y + 0.5j * ln.b) / t**2
+    tt = y + 0.5j * ln.b
+    ft = -y / t
+    nb = len(case.buses.ids)
+    rows = np.concatenate([ln.f, ln.t, ln.f, ln.t])[np.tile(on, 4)]
+    cols = np.concatenate([ln.f, ln.t, ln.t, ln.f])[np.tile(on, 4)]
+    vals = np.concatenate([ff, tt, ft, ft])[np.tile(on, 4)]
+    Y = sp.coo_matrix((vals, (rows, cols)), shape=(nb, nb)).tocsr()
+    return (Y + sp.diags(case.buses.shunt)).tocsr()
+
+
+def solve_power_flow(case: Case, tol: float = 1e-12, max_iter: int = 30) -> OperatingPoint:
+    """Solve the AC power flow of ``case``; raises PowerFlowError if it does not converge."""
+    nb = len(case.buses.ids)
+    g = case.gens
+    Y = admittance_matrix(case)
+    slack_bus = g.bus[g.slack]
+    pv = np.unique(g.bus)
+    pv = pv[pv != slack_bus]
+    pq = np.setdiff1d(np.arange(nb), np.concatenate([pv, [slack_bus]]))
+
+    s_spec = np.zeros(nb, complex)
+    np.add.at(s_spec, g.bus, g.p)
+    np.add.at(s_spec, case.loads.bus, -(case.loads.p + 1j * case.loads.q))
+    np.add.at(s_spec, case.res.bus, case.res.p + 1j * case.res.q)
+
+    vm = np.ones(nb)
+    vm[g.bus] = g.v_set
+    va = np.zeros(nb)
+    pvpq = np.concatenate([pv, pq])
+    for it in range(1, max_iter + 1):
+        v = vm * np.exp(1j * va)
+        mis = v * np.conj(Y @ v) - s_spec
+        f = np.concatenate([mis.real[pvpq], mis.imag[pq]])
+        if np.max(np.abs(f)) < tol:
+            break
+        # dS/dVa and dS/dVm (MATPOWER dSbus_dV, polar)
+        ib = Y @ v
+        dv = sp.diags(v)
+        dvn = sp.diags(v / np.abs(v))
+        ds_dva = 1j * dv @ np.conj(sp.diags(ib) - Y @ dv)
+        ds_dvm = dv @ np.conj(Y @ dvn) + np.conj(sp.diags(ib)) @ dvn
+        ds_dva, ds_dvm = sp.csr_matrix(ds_dva), sp.csr_matrix(ds_dvm)
+        J = sp.bmat([
+            [ds_dva[pvpq][:, pvpq].real, ds_dvm[pvpq][:, pq].real],
+            [ds_dva[pq][:, pvpq].imag, ds_dvm[pq][:, pq].imag],
+        ]).tocsc()
+        dx = spla.spsolve(J, -f)
+        va[pvpq] += dx[: len(pvpq)]
+        vm[pq] += dx[len(pvpq):]
+    else:
+        raise PowerFlowError(f"{case.name}: power flow did not converge in {max_iter} iterations "
+                             f"(mismatch {np.max(np.abs(f)):.2e} pu)")
+    v = vm * np.exp(1j * va)
+    s_inj = v * np.conj(Y @ v)
+    # generation at a bus = injection + load - RES there
+    s_gen_bus = s_inj.copy()
+    np.add.at(s_gen_bus, case.loads.bus, case.loads.p + 1j * case.loads.q)
+    np.add.at(s_gen_bus, case.res.bus, -(case.res.p + 1j * case.res.q))
+    return OperatingPoint(v=v, s_gen_bus=s_gen_bus, iterations=it)

@@ -1,0 +1,86 @@
+"""The plant as a co-simulation unit: advance by one control period with inputs held.
+
+This thin shell owns the state, the disturbances and the integrator; the physics is in
+:mod:`plant_sim.model`. The same object runs inside ``eagc simulate`` and inside the plant
+process of the distributed runtime.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from plant_sim.disturbances import Disturbances, build_disturbances
+from plant_sim.integrate import RadauStepper
+from plant_sim.model import Plant, build_plant, jacobian, rhs, with_line_status
+from topology.case import Case
+
+
+class PlantSimulator:
+    """Holds x(t); ``advance(u, period)`` integrates over [t, t + period] with u held (ZOH)."""
+
+    def __init__(self, case: Case, substeps: int | None = None):
+        self.case = case
+        self.plant, self.x = build_plant(case)
+        self.x0 = self.x.copy()
+        self.t = 0.0
+        self.dist: Disturbances = build_disturbances(case)
+        self.substeps = int(substeps or case.control["plant_substeps"])
+        self._u = np.zeros(case.gens.n)
+        self._pending_trips = list(self.dist.line_trips)
+        self._breaks = self.dist.breakpoints()
+        self.stepper = RadauStepper(self._rhs, self._jac, self.plant.n)
+
+    # integrator callbacks: the inputs held over the step are in self._u
+    def _rhs(self, t: float, X: np.ndarray, ts: np.ndarray) -> np.ndarray:
+        return rhs(self.plant, X, self._u, self.dist.load_scale(ts), self.dist.res_scale(ts))
+
+    def _jac(self, t: float, x: np.ndarray):
+        tm = np.array([t + 1e-12])
+        return jacobian(self.plant, x, self.dist.load_scale(tm)[:, 0], self.dist.res_scale(tm)[:, 0])
+
+    def load_scale_now(self) -> np.ndarray:
+        return self.dist.load_scale(np.array([self.t + 1e-12]))[:, 0]
+
+    def advance(self, u: np.ndarray, period: float) -> np.ndarray:
+        """Integrate from t to t + period with governor inputs u held; returns the new x."""
+        self._u = np.asarray(u, float).copy()
+        t_end = self.t + period
+        h = period / self.substeps
+        grid = self.t + h * np.arange(1, self.substeps + 1)
+        grid[-1] = t_end
+        inside = self._breaks[(self._breaks > self.t + 1e-12) & (self._breaks < t_end - 1e-12)]
+        if len(inside):
+            grid = np.unique(np.concatenate([grid, inside]))
+            self.stepper.invalidate()
+        for t_next in grid:
+            self._apply_trips(self.t)
+            hk = t_next - self.t
+            if hk <= 1e-12:
+                continue
+            self.x = self.stepper.step(self.t, self.x, hk)
+            self.t = float(t_next)
+            if any(abs(self.t - b) < 1e-12 for b in inside):
+                self.stepper.invalidate()
+        self.t = t_end
+        self._apply_trips(self.t)
+        return self.x
+
+    def _apply_trips(self, t: float) -> None:
+        while self._pending_trips and self._pending_trips[0][0] <= t + 1e-12:
+            _, line = self._pending_trips.pop(0)
+            on = self.plant.line_on.copy()
+            on[line] = False
+            self.plant = with_line_status(self.plant, on)
+            lay = self.plant.lay
+            self.x[lay.il_d.start + line] = 0.0
+            self.x[lay.il_q.start + line] = 0.0
+            self.stepper.invalidate()
+
+    def derivative(self, u: np.ndarray) -> np.ndarray:
+        """dx/dt at the current state with governor inputs u (for energy accounting)."""
+        tm = np.array([self.t + 1e-12])
+        return rhs(self.plant, self.x, np.asarray(u, float), self.dist.load_scale(tm)[:, 0],
+                   self.dist.res_scale(tm)[:, 0])
+
+
+__all__ = ["PlantSimulator", "Plant"]

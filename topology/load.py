@@ -1,0 +1,467 @@
+"""Read and validate a case TOML (and an optional scenario TOML) into a :class:`Case`.
+
+Every error is a :class:`TopologyError` whose message is one line naming the file, the
+entry and what is wrong (expected vs received). Unknown keys are rejected, not ignored.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections import deque
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from topology.case import (
+    Areas,
+    Buses,
+    Case,
+    Event,
+    Generators,
+    Lines,
+    Loads,
+    Renewables,
+    ResProfile,
+    Scenario,
+)
+from topology.errors import TopologyError
+from topology.schema import REQUIRED, TABLES, Field
+
+CASES_DIR = Path(__file__).parent / "cases"
+
+_TOP_KEYS = {"case", "area", "bus", "generator", "line", "load", "res", "control", "scenario"}
+_LIST_TABLES = {"area", "bus", "generator", "line", "load", "res"}
+
+
+def shipped_cases() -> list[str]:
+    """Names of the cases shipped with the package."""
+    return sorted(p.stem for p in CASES_DIR.glob("*.toml"))
+
+
+def resolve_case_path(case: str) -> Path:
+    """A shipped case name, a ``.toml`` path or a MATPOWER ``.m`` path."""
+    p = Path(case)
+    if p.suffix in (".toml", ".m"):
+        if not p.is_file():
+            raise TopologyError(f"{case}: no such case file")
+        return p
+    shipped = CASES_DIR / f"{case}.toml"
+    if shipped.is_file():
+        return shipped
+    raise TopologyError(
+        f"unknown case '{case}': expected one of {', '.join(shipped_cases())} or a .toml/.m path"
+    )
+
+
+def load_case(case: str, scenario: str | None = None) -> Case:
+    """Load a case by shipped name or path; ``scenario`` is an optional TOML overriding [scenario]."""
+    path = resolve_case_path(case)
+    if path.suffix == ".m":
+        from topology.matpower import matpower_to_dict
+
+        raw = matpower_to_dict(path)
+    else:
+        raw = _read_toml(path)
+    if scenario is not None:
+        sc = _read_toml(Path(scenario))
+        unknown = set(sc) - {"scenario", "control"}
+        if unknown:
+            raise TopologyError(f"{scenario}: unknown table '{sorted(unknown)[0]}' "
+                                "(a scenario file holds [scenario] and [control])")
+        raw = dict(raw)
+        if "scenario" in sc:
+            raw["scenario"] = sc["scenario"]
+        if "control" in sc:
+            merged = dict(raw.get("control", {}))
+            for k, v in sc["control"].items():
+                if isinstance(v, dict):
+                    merged[k] = {**merged.get(k, {}), **v}
+                else:
+                    merged[k] = v
+            raw["control"] = merged
+    return build_case(raw, source=str(path))
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise TopologyError(f"{path}: no such file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise TopologyError(f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise TopologyError(f"{path}: cannot read: {exc.strerror}") from None
+
+
+def _check_entry(src: str, where: str, table: str, entry: Any) -> dict[str, Any]:
+    """Apply the declared fields of ``table`` to one entry: types, defaults, constraints."""
+    if not isinstance(entry, dict):
+        raise TopologyError(f"{src}: {where}: expected a table, got {type(entry).__name__}")
+    fields: dict[str, Field] = {f.name: f for f in TABLES[table]}
+    unknown = set(entry) - set(fields)
+    if unknown:
+        name = sorted(unknown)[0]
+        raise TopologyError(f"{src}: {where}: unknown parameter '{name}' "
+                            f"(expected one of {', '.join(fields)})")
+    out: dict[str, Any] = {}
+    for f in fields.values():
+        if f.name not in entry:
+            if f.default is REQUIRED:
+                raise TopologyError(f"{src}: {where}: missing parameter '{f.name}' ({f.info})")
+            out[f.name] = f.default
+            continue
+        val = entry[f.name]
+        kinds = f.kind if isinstance(f.kind, tuple) else (f.kind,)
+        if isinstance(val, bool) and bool not in kinds:
+            raise TopologyError(f"{src}: {where}: '{f.name}' must be a number, got {val!r}")
+        if not isinstance(val, kinds):
+            want = "/".join(k.__name__ for k in kinds)
+            raise TopologyError(f"{src}: {where}: '{f.name}' must be {want}, got {val!r}")
+        if isinstance(val, float) and not math.isfinite(val):
+            raise TopologyError(f"{src}: {where}: '{f.name}' must be finite, got {val!r}")
+        if isinstance(val, (int, float)) and not isinstance(val, bool):
+            bad = (
+                (f.check == ">0" and not val > 0)
+                or (f.check == ">=0" and not val >= 0)
+                or (f.check == "0..1" and not 0 <= val <= 1)
+            )
+            if bad:
+                unit = f" {f.unit}" if f.unit and f.unit != "-" else ""
+                raise TopologyError(f"{src}: {where}: '{f.name}' must be {f.check[:1]}"
+                                    f"{f.check[1:]}{unit} (got {val})")
+        if f.check == "nonempty" and not val:
+            raise TopologyError(f"{src}: {where}: '{f.name}' must not be empty")
+        out[f.name] = val
+    return out
+
+
+def _entries(src: str, raw: dict[str, Any], table: str) -> list[dict[str, Any]]:
+    items = raw.get(table, [])
+    if not isinstance(items, list):
+        raise TopologyError(f"{src}: [{table}] must be an array of tables ([[{table}]])")
+    out, seen = [], set()
+    for k, e in enumerate(items):
+        where = f"{table}[{k}]"
+        if isinstance(e, dict) and "id" in e:
+            where = f"{table} '{e['id']}'"
+        ent = _check_entry(src, where, table, e)
+        if ent["id"] in seen:
+            raise TopologyError(f"{src}: {where}: duplicate id")
+        seen.add(ent["id"])
+        out.append(ent)
+    return out
+
+
+def _index(src: str, where: str, key: str, value: Any, ids: dict[Any, int], what: str) -> int:
+    if value not in ids:
+        raise TopologyError(f"{src}: {where}: '{key}' names unknown {what} {value!r}")
+    return ids[value]
+
+
+def build_case(raw: dict[str, Any], source: str = "<dict>") -> Case:
+    """Validate a parsed case mapping and build the :class:`Case` (system-base arrays)."""
+    src = Path(source).name
+    unknown = set(raw) - _TOP_KEYS
+    if unknown:
+        raise TopologyError(f"{src}: unknown table '{sorted(unknown)[0]}' "
+                            f"(expected {', '.join(sorted(_TOP_KEYS))})")
+    if "case" not in raw:
+        raise TopologyError(f"{src}: missing [case] table")
+    head = _check_entry(src, "[case]", "case", raw["case"])
+    s_base = float(head["s_base_mva"])
+
+    areas = _entries(src, raw, "area")
+    buses = _entries(src, raw, "bus")
+    gens = _entries(src, raw, "generator")
+    lines = _entries(src, raw, "line")
+    loads = _entries(src, raw, "load")
+    res = _entries(src, raw, "res")
+    if not buses:
+        raise TopologyError(f"{src}: no [[bus]] entries")
+    if not gens:
+        raise TopologyError(f"{src}: no [[generator]] entries")
+    if not areas:
+        raise TopologyError(f"{src}: no [[area]] entries")
+
+    area_ix = {a["id"]: k for k, a in enumerate(areas)}
+    bus_ix = {b["id"]: k for k, b in enumerate(buses)}
+    bus_area = np.array([_index(src, f"bus '{b['id']}'", "area", b["area"], area_ix, "area")
+                         for b in buses])
+
+    gen_bus = np.array([_index(src, f"generator '{g['id']}'", "bus", g["bus"], bus_ix, "bus")
+                        for g in gens])
+    gen_area = bus_area[gen_bus]
+    for a, ent in enumerate(areas):
+        if not np.any(gen_area == a):
+            raise TopologyError(f"{src}: area '{ent['id']}' has no generator")
+    slack = [k for k, g in enumerate(gens) if g["slack"]]
+    if len(slack) != 1:
+        raise TopologyError(f"{src}: exactly one generator must have slack = true "
+                            f"(found {len(slack)})")
+
+    lf, lt = [], []
+    for ln in lines:
+        where = f"line '{ln['id']}'"
+        f_ = _index(src, where, "from", ln["from"], bus_ix, "bus")
+        t_ = _index(src, where, "to", ln["to"], bus_ix, "bus")
+        if f_ == t_:
+            raise TopologyError(f"{src}: {where}: 'from' and 'to' are the same bus {ln['from']!r}")
+        lf.append(f_)
+        lt.append(t_)
+    lf_a, lt_a = np.array(lf, dtype=int), np.array(lt, dtype=int)
+    _check_connected(src, [b["id"] for b in buses], lf_a, lt_a)
+
+    load_bus = np.array([_index(src, f"load '{ld['id']}'", "bus", ld["bus"], bus_ix, "bus")
+                         for ld in loads], dtype=int)
+    res_bus = np.array([_index(src, f"res '{r_['id']}'", "bus", r_["bus"], bus_ix, "bus")
+                        for r_ in res], dtype=int)
+
+    mva = np.array([g["mva"] for g in gens], float)
+    base = mva / s_base  # machine base -> system base for power-like quantities
+
+    def garr(key: str) -> np.ndarray:
+        return np.array([g[key] for g in gens], float)
+
+    part = np.array([np.nan if g["agc_participation"] is None else g["agc_participation"]
+                     for g in gens])
+    for a in range(len(areas)):
+        m = gen_area == a
+        if np.all(np.isnan(part[m])):
+            part[m] = mva[m]
+        elif np.any(np.isnan(part[m])):
+            raise TopologyError(f"{src}: area '{areas[a]['id']}': give agc_participation for "
+                                "every generator of the area or for none")
+        tot = part[m].sum()
+        if not tot > 0:
+            raise TopologyError(f"{src}: area '{areas[a]['id']}': agc_participation sums to 0")
+        part[m] = part[m] / tot
+
+    control = _build_control(src, raw.get("control", {}))
+    agc_default = control["agc"]["limit_mw"]
+    q_default = control["eagc"]["Q_area"]
+
+    bus_shunt = np.array([b["shunt_g"] + 1j * b["shunt_b"] for b in buses], complex)
+    # a bus needs capacitance for its voltage state: line charging + shunt
+    charging = np.zeros(len(buses))
+    for k, ln in enumerate(lines):
+        charging[lf[k]] += ln["b"] / 2
+        charging[lt[k]] += ln["b"] / 2
+    total_b = charging + bus_shunt.imag
+    min_b = float(head["min_bus_shunt_b"])
+    bus_shunt = bus_shunt + 1j * np.where(total_b < min_b, min_b - total_b, 0.0)
+
+    case = Case(
+        name=head["name"],
+        source=source,
+        s_base_mva=s_base,
+        f_base_hz=float(head["f_base_hz"]),
+        areas=Areas(
+            ids=[a["id"] for a in areas],
+            names=[a["name"] or str(a["id"]) for a in areas],
+            bias=[_bias(src, a) for a in areas],
+            R_system=np.array([a["eagc_R_system"] for a in areas], float),
+            Q_area=np.array([q_default if a["eagc_Q_area"] is None else a["eagc_Q_area"]
+                             for a in areas], float),
+            agc_limit=np.array([agc_default if a["agc_limit_mw"] is None else a["agc_limit_mw"]
+                                for a in areas], float) / s_base,
+        ),
+        buses=Buses(ids=[b["id"] for b in buses], area=bus_area, shunt=bus_shunt),
+        gens=Generators(
+            ids=[g["id"] for g in gens],
+            bus=gen_bus,
+            area=gen_area,
+            mva=mva,
+            p=garr("p_mw") / s_base,
+            v_set=garr("v_set"),
+            slack=slack[0],
+            M=2.0 * garr("H") * base,
+            D=garr("D") * base,
+            K_t=garr("K_t") * base,
+            T_u=garr("T_u"),
+            T_g=garr("T_g"),
+            r=garr("r"),
+            x_d=garr("x_d") / base,
+            r_a=garr("r_a") / base,
+            participation=part,
+            R=garr("eagc_R"),
+        ),
+        lines=Lines(
+            ids=[ln["id"] for ln in lines],
+            f=lf_a,
+            t=lt_a,
+            r=np.array([ln["r"] for ln in lines], float),
+            x=np.array([ln["x"] for ln in lines], float),
+            b=np.array([ln["b"] for ln in lines], float),
+            tap=np.array([ln["tap"] for ln in lines], float),
+            tie=bus_area[lf_a] != bus_area[lt_a] if lines else np.zeros(0, bool),
+        ),
+        loads=Loads(
+            ids=[ld["id"] for ld in loads],
+            bus=load_bus,
+            p=np.array([ld["p_mw"] for ld in loads], float) / s_base,
+            q=np.array([ld["q_mvar"] for ld in loads], float) / s_base,
+        ),
+        res=Renewables(
+            ids=[r_["id"] for r_ in res],
+            bus=res_bus,
+            p=np.array([r_["p_mw"] for r_ in res], float) / s_base,
+            q=np.array([r_["q_mvar"] for r_ in res], float) / s_base,
+            tau_i=np.array([r_["tau_i"] for r_ in res], float),
+            tau_v=np.array([r_["tau_v"] for r_ in res], float),
+        ),
+        control=control,
+        scenario=Scenario(duration_s=60.0),
+        raw=raw,
+    )
+    return replace(case, scenario=build_scenario(src, raw.get("scenario", {}), case))
+
+
+def _bias(src: str, area: dict[str, Any]) -> Any:
+    b = area["agc_bias"]
+    if isinstance(b, str):
+        if b != "natural":
+            raise TopologyError(f"{src}: area '{area['id']}': agc_bias must be a positive number "
+                                f"or 'natural', got {b!r}")
+        return b
+    if not b > 0:
+        raise TopologyError(f"{src}: area '{area['id']}': agc_bias must be > 0 (got {b})")
+    return float(b)
+
+
+def _build_control(src: str, raw: Any) -> dict[str, Any]:
+    if not isinstance(raw, dict):
+        raise TopologyError(f"{src}: [control] must be a table")
+    top = {k: v for k, v in raw.items() if not isinstance(v, dict)}
+    sub = {k: v for k, v in raw.items() if isinstance(v, dict)}
+    unknown = set(sub) - {"agc", "eagc"}
+    if unknown:
+        raise TopologyError(f"{src}: unknown table [control.{sorted(unknown)[0]}] "
+                            "(expected [control.agc] or [control.eagc])")
+    out = _check_entry(src, "[control]", "control", top)
+    out["agc"] = _check_entry(src, "[control.agc]", "control.agc", sub.get("agc", {}))
+    out["eagc"] = _check_entry(src, "[control.eagc]", "control.eagc", sub.get("eagc", {}))
+    base = out["component_period_s"]
+    for key in ("area_period_s", "system_period_s", "agc_period_s"):
+        ratio = out[key] / base
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise TopologyError(f"{src}: [control]: '{key}' = {out[key]} must be a whole "
+                                f"multiple of component_period_s = {base}")
+    return out
+
+
+_EVENT_KEYS = {
+    "load_step": {"kind", "t", "loads", "scale"},
+    "load_ramp": {"kind", "t", "t_end", "loads", "scale"},
+    "line_trip": {"kind", "t", "line"},
+}
+_PROFILE_KEYS = {
+    "constant": set(),
+    "step": {"t", "value"},
+    "ramp": {"t", "t_end", "value"},
+    "stochastic": {"seed", "sigma", "tau_s", "dt_s", "t"},
+    "csv": {"path"},
+}
+
+
+def build_scenario(src: str, raw: Any, case: Case) -> Scenario:
+    """Validate the [scenario] table: duration, disturbance events and RES profiles."""
+    if not isinstance(raw, dict):
+        raise TopologyError(f"{src}: [scenario] must be a table")
+    unknown = set(raw) - {"duration_s", "event", "res_profile"}
+    if unknown:
+        raise TopologyError(f"{src}: [scenario]: unknown key '{sorted(unknown)[0]}' "
+                            "(expected duration_s, event, res_profile)")
+    duration = raw.get("duration_s", 60.0)
+    if not isinstance(duration, (int, float)) or isinstance(duration, bool) or not duration > 0:
+        raise TopologyError(f"{src}: [scenario]: duration_s must be > 0 (got {duration!r})")
+    load_ix = {ld: k for k, ld in enumerate(case.loads.ids)}
+    line_ix = {ln: k for k, ln in enumerate(case.lines.ids)}
+    res_ix = {r: k for k, r in enumerate(case.res.ids)}
+    events = []
+    for k, ev in enumerate(raw.get("event", [])):
+        where = f"scenario event[{k}]"
+        if not isinstance(ev, dict) or ev.get("kind") not in _EVENT_KEYS:
+            raise TopologyError(f"{src}: {where}: 'kind' must be one of "
+                                f"{', '.join(_EVENT_KEYS)} (got {ev.get('kind') if isinstance(ev, dict) else ev!r})")
+        kind = ev["kind"]
+        extra = set(ev) - _EVENT_KEYS[kind]
+        missing = _EVENT_KEYS[kind] - set(ev) - {"loads"}
+        if extra:
+            raise TopologyError(f"{src}: {where} ({kind}): unknown key '{sorted(extra)[0]}'")
+        if missing:
+            raise TopologyError(f"{src}: {where} ({kind}): missing key '{sorted(missing)[0]}'")
+        t = _num(src, where, "t", ev["t"], lo=0.0)
+        t_end = _num(src, where, "t_end", ev.get("t_end", t), lo=t)
+        if kind == "line_trip":
+            targets = np.array([_index(src, where, "line", ev["line"], line_ix, "line")])
+            value = 0.0
+        else:
+            sel = ev.get("loads", "all")
+            if sel == "all":
+                targets = np.arange(case.loads.n)
+            elif isinstance(sel, list):
+                targets = np.array([_index(src, where, "loads", s, load_ix, "load") for s in sel])
+            else:
+                raise TopologyError(f"{src}: {where}: 'loads' must be \"all\" or a list of ids")
+            if len(targets) == 0:
+                raise TopologyError(f"{src}: {where}: selects no load")
+            value = _num(src, where, "scale", ev["scale"], lo=0.0, strict=True)
+        events.append(Event(kind, t, t_end, targets.astype(int), value))
+    profiles = []
+    for k, pr in enumerate(raw.get("res_profile", [])):
+        where = f"scenario res_profile[{k}]"
+        if not isinstance(pr, dict) or pr.get("kind") not in _PROFILE_KEYS:
+            raise TopologyError(f"{src}: {where}: 'kind' must be one of {', '.join(_PROFILE_KEYS)}")
+        kind = pr["kind"]
+        if "res" not in pr:
+            raise TopologyError(f"{src}: {where}: missing key 'res'")
+        ix = _index(src, where, "res", pr["res"], res_ix, "res")
+        params = {k2: v for k2, v in pr.items() if k2 not in ("kind", "res")}
+        extra = set(params) - _PROFILE_KEYS[kind]
+        if extra:
+            raise TopologyError(f"{src}: {where} ({kind}): unknown key '{sorted(extra)[0]}'")
+        need = {"step": {"t", "value"}, "ramp": {"t", "t_end", "value"},
+                "stochastic": {"seed", "sigma"}, "csv": {"path"}}.get(kind, set())
+        if need - set(params):
+            raise TopologyError(f"{src}: {where} ({kind}): missing key "
+                                f"'{sorted(need - set(params))[0]}'")
+        if kind == "csv":
+            p = Path(params["path"])
+            if not p.is_absolute():
+                p = Path(case.source).parent / p
+            params["path"] = str(p)
+        profiles.append(ResProfile(ix, kind, params))
+    return Scenario(float(duration), events, profiles)
+
+
+def _num(src: str, where: str, key: str, v: Any, lo: float, strict: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise TopologyError(f"{src}: {where}: '{key}' must be a finite number (got {v!r})")
+    if v < lo or (strict and v == lo):
+        raise TopologyError(f"{src}: {where}: '{key}' must be {'>' if strict else '>='} {lo} (got {v})")
+    return float(v)
+
+
+def _check_connected(src: str, ids: list[Any], f: np.ndarray, t: np.ndarray) -> None:
+    n = len(ids)
+    adj: list[list[int]] = [[] for _ in range(n)]
+    for a, b in zip(f, t):
+        adj[a].append(b)
+        adj[b].append(a)
+    seen = np.zeros(n, bool)
+    seen[0] = True
+    todo = deque([0])
+    while todo:
+        k = todo.popleft()
+        for j in adj[k]:
+            if not seen[j]:
+                seen[j] = True
+                todo.append(j)
+    if not seen.all():
+        lost = [ids[k] for k in np.flatnonzero(~seen)]
+        raise TopologyError(f"{src}: network is islanded: bus {lost[0]!r} "
+                            f"({len(lost)} bus(es)) not connected to bus {ids[0]!r}")
