@@ -88,14 +88,17 @@ def area_control_error(tie_export: float, tie_schedule: float, freq: float, bias
 
 def agc_step(prm: AgcParams, st: AgcState, tie_export: float, freq: float
              ) -> tuple[AgcState, np.ndarray]:
-    """One AGC cycle: ACE, PI with output limit and conditional integration (anti-windup).
+    """One AGC cycle: ACE, PI with output limit and back-calculation anti-windup.
 
+    When the output would pass the limit the integral is set to the value that puts the
+    output exactly at the limit, so it never winds up and leaves the limit at once.
     Returns the power command (pu) for each generator of the area by participation factor.
     """
     ace = area_control_error(tie_export, prm.tie_schedule, freq, prm.bias)
     integral = st.integral + prm.period * ace
     out = -(prm.kp * ace + prm.ki * integral)
-    if abs(out) > prm.limit:  # hold the integrator while saturated
-        integral = st.integral
-        out = float(np.clip(-(prm.kp * ace + prm.ki * integral), -prm.limit, prm.limit))
+    if abs(out) > prm.limit:
+        out = float(np.clip(out, -prm.limit, prm.limit))
+        if prm.ki > 0:
+            integral = (-out - prm.kp * ace) / prm.ki
     return AgcState(integral, ace), prm.participation * out

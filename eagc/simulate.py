@@ -16,7 +16,7 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -86,8 +86,13 @@ def stderr_progress(label: str) -> Progress:
 
 
 def simulate(case: Case, control: str, duration: float | None = None,
-             progress: Progress | None = None) -> SimulationResult:
-    """Run the closed loop of ``case`` under ``control`` for ``duration`` s (scenario default)."""
+             progress: Progress | None = None,
+             initial_z_c: np.ndarray | None = None) -> SimulationResult:
+    """Run the closed loop of ``case`` under ``control`` for ``duration`` s (scenario default).
+
+    ``initial_z_c`` starts the generators' interaction variables away from zero (z_c(t_0)
+    of eq. 5), e.g. to show that the final state does not depend on it.
+    """
     if control not in CONTROL_MODES:
         raise ValueError(f"unknown control '{control}' (expected one of {', '.join(CONTROL_MODES)})")
     wall0 = time.perf_counter()
@@ -95,10 +100,12 @@ def simulate(case: Case, control: str, duration: float | None = None,
     sim = PlantSimulator(case)
     ctl = build_controllers(case, sim.plant, sim.x)
     per = ctl.periods
-    n_ticks = int(round(duration / per.tick))
+    n_ticks = round(duration / per.tick)
     na, ng = case.n_areas, case.gens.n
 
     comp = initial_component_state(ng)
+    if initial_z_c is not None:
+        comp = replace(comp, z_c=np.asarray(initial_z_c, float).copy())
     v_up = np.zeros(ng)
     areas = [AreaState(0.0, 0.0) for _ in range(na)]
     agcs = [AgcState(0.0, 0.0) for _ in range(na)]

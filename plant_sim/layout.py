@@ -77,6 +77,6 @@ class Layout:
             ("v_d", case.buses.ids, "v_d"), ("v_q", case.buses.ids, "v_q"),
         ]
         for block, ids, sym in blocks:
-            for k, i in zip(self.rows(block), ids):
+            for k, i in zip(self.rows(block), ids, strict=False):
                 names[k] = f"{sym}[{i}]"
         return names

@@ -64,7 +64,9 @@ def solve_power_flow(case: Case, tol: float = 1e-12, max_iter: int = 30) -> Oper
     vm[g.bus] = g.v_set
     va = np.zeros(nb)
     pvpq = np.concatenate([pv, pq])
-    for it in range(1, max_iter + 1):
+    iterations = 0
+    for _ in range(max_iter):
+        iterations += 1
         v = vm * np.exp(1j * va)
         mis = v * np.conj(Y @ v) - s_spec
         f = np.concatenate([mis.real[pvpq], mis.imag[pq]])
@@ -93,4 +95,4 @@ def solve_power_flow(case: Case, tol: float = 1e-12, max_iter: int = 30) -> Oper
     s_gen_bus = s_inj.copy()
     np.add.at(s_gen_bus, case.loads.bus, case.loads.p + 1j * case.loads.q)
     np.add.at(s_gen_bus, case.res.bus, -(case.res.p + 1j * case.res.q))
-    return OperatingPoint(v=v, s_gen_bus=s_gen_bus, iterations=it)
+    return OperatingPoint(v=v, s_gen_bus=s_gen_bus, iterations=iterations)

@@ -83,4 +83,4 @@ class PlantSimulator:
                    self.dist.res_scale(tm)[:, 0])
 
 
-__all__ = ["PlantSimulator", "Plant"]
+__all__ = ["Plant", "PlantSimulator"]

@@ -385,8 +385,9 @@ def build_scenario(src: str, raw: Any, case: Case) -> Scenario:
     for k, ev in enumerate(raw.get("event", [])):
         where = f"scenario event[{k}]"
         if not isinstance(ev, dict) or ev.get("kind") not in _EVENT_KEYS:
+            got = ev.get("kind") if isinstance(ev, dict) else ev
             raise TopologyError(f"{src}: {where}: 'kind' must be one of "
-                                f"{', '.join(_EVENT_KEYS)} (got {ev.get('kind') if isinstance(ev, dict) else ev!r})")
+                                f"{', '.join(_EVENT_KEYS)} (got {got!r})")
         kind = ev["kind"]
         extra = set(ev) - _EVENT_KEYS[kind]
         missing = _EVENT_KEYS[kind] - set(ev) - {"loads"}
@@ -442,26 +443,33 @@ def _num(src: str, where: str, key: str, v: Any, lo: float, strict: bool = False
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         raise TopologyError(f"{src}: {where}: '{key}' must be a finite number (got {v!r})")
     if v < lo or (strict and v == lo):
-        raise TopologyError(f"{src}: {where}: '{key}' must be {'>' if strict else '>='} {lo} (got {v})")
+        op = ">" if strict else ">="
+        raise TopologyError(f"{src}: {where}: '{key}' must be {op} {lo} (got {v})")
     return float(v)
 
 
 def _check_connected(src: str, ids: list[Any], f: np.ndarray, t: np.ndarray) -> None:
+    """Reject an islanded network, naming a bus outside the largest island."""
     n = len(ids)
     adj: list[list[int]] = [[] for _ in range(n)]
-    for a, b in zip(f, t):
+    for a, b in zip(f, t, strict=False):
         adj[a].append(b)
         adj[b].append(a)
-    seen = np.zeros(n, bool)
-    seen[0] = True
-    todo = deque([0])
-    while todo:
-        k = todo.popleft()
-        for j in adj[k]:
-            if not seen[j]:
-                seen[j] = True
-                todo.append(j)
-    if not seen.all():
-        lost = [ids[k] for k in np.flatnonzero(~seen)]
-        raise TopologyError(f"{src}: network is islanded: bus {lost[0]!r} "
-                            f"({len(lost)} bus(es)) not connected to bus {ids[0]!r}")
+    label = -np.ones(n, int)
+    for root in range(n):
+        if label[root] >= 0:
+            continue
+        label[root] = root
+        todo = deque([root])
+        while todo:
+            k = todo.popleft()
+            for j in adj[k]:
+                if label[j] < 0:
+                    label[j] = root
+                    todo.append(j)
+    roots, sizes = np.unique(label, return_counts=True)
+    if len(roots) > 1:
+        main = roots[np.argmax(sizes)]
+        lost = [ids[k] for k in range(n) if label[k] != main]
+        raise TopologyError(f"{src}: network is islanded: bus {lost[0]!r} is not connected to "
+                            f"bus {ids[main]!r} ({len(roots)} islands, {len(lost)} bus(es) cut off)")

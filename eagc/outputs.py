@@ -1,0 +1,37 @@
+"""Output directories and the summary of a run (the keys are documented in docs/outputs.md)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from eagc.errors import UsageError
+from eagc.metrics import summarize
+from eagc.simulate import SimulationResult
+
+RUN_FILES = ("summary.json", "trajectories.npz", "frequency.png", "run.mcap")
+
+
+def prepare_out_dir(out: Path, overwrite: bool) -> Path:
+    """Create ``out``; refuse to replace an earlier run in it unless ``overwrite``."""
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a directory")
+    held = [f for f in RUN_FILES if (out / f).exists()]
+    if held and not overwrite:
+        raise UsageError(f"--out {out}: already holds a run ({held[0]}); "
+                         "choose another directory or pass --overwrite")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot create directory ({exc.strerror})") from None
+    return out
+
+
+def summary_of(res: SimulationResult) -> dict[str, Any]:
+    case = res.case
+    out = summarize(res.traj, case=case.name, control=res.control, duration_s=res.duration_s,
+                    f_base_hz=case.f_base_hz, s_base_mva=case.s_base_mva,
+                    gen_ids=case.gens.ids, area_ids=case.areas.ids, cost_weights=case.gens.R,
+                    tie_schedule=res.traj["tie_export"][0])
+    out["wall_s"] = round(res.wall_s, 3)
+    return out

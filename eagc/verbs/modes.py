@@ -1,0 +1,56 @@
+"""``eagc modes CASE --control …``: eigenvalues of the linearised closed loop."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from eagc.controllers import CONTROL_MODES
+from eagc.modes import ZERO_TOL, modes
+from topology import load_case
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("case", help="shipped case name or a .toml / .m path")
+    p.add_argument("--control", choices=CONTROL_MODES, default="eagc")
+    p.add_argument("--json", action="store_true", help="every eigenvalue as JSON")
+    p.add_argument("--all", action="store_true",
+                   help="list every mode (default: modes below --max-hz, no fast network modes)")
+    p.add_argument("--max-hz", type=float, default=10.0)
+    p.add_argument("--top", type=int, default=3, help="participating states shown per mode")
+
+
+def main(args: argparse.Namespace) -> int:
+    case = load_case(args.case)
+    m = modes(case, args.control)
+    ev = m.eigenvalues
+    rows = []
+    for k in range(len(ev)):
+        if ev[k].imag < 0:
+            continue  # one line per conjugate pair
+        rows.append({
+            "real": float(ev[k].real), "imag": float(ev[k].imag),
+            "freq_hz": float(m.freq_hz[k]), "damping": float(m.damping[k]),
+            "zero": bool(abs(ev[k]) < ZERO_TOL),
+            "states": [{"name": n, "participation": round(p, 4)} for n, p in m.top_states(k, args.top)],
+        })
+    if args.json:
+        print(json.dumps({"case": case.name, "control": args.control,
+                          "zero_eigenvalues": m.zero_count(), "n_states": len(ev),
+                          "max_real_nonzero": float(np.max(ev.real[np.abs(ev) >= ZERO_TOL])),
+                          "modes": rows}, indent=1))
+        return 0
+    shown = [r for r in rows if args.all or (r["freq_hz"] <= args.max_hz and abs(r["real"]) < 50)]
+    print(f"{case.name}, {args.control}: {len(ev)} states, {m.zero_count()} zero eigenvalue(s), "
+          f"slowest nonzero real part {np.max(ev.real[np.abs(ev) >= ZERO_TOL]):.4f} 1/s")
+    print(f"{'real (1/s)':>11} {'imag (rad/s)':>12} {'freq (Hz)':>9} {'damping':>8}  states")
+    for r in shown:
+        states = ", ".join(f"{s['name']} {s['participation']:.2f}" for s in r["states"])
+        tag = " (zero)" if r["zero"] else ""
+        print(f"{r['real']:11.4f} {r['imag']:12.4f} {r['freq_hz']:9.3f} {100 * r['damping']:7.2f}%  "
+              f"{states}{tag}")
+    if len(shown) < len(rows):
+        print(f"({len(rows) - len(shown)} faster modes not shown; --all lists them)")
+    return 0

@@ -1,0 +1,50 @@
+"""``eagc simulate CASE --control primary|agc|eagc --duration S --out DIR``: the monolithic loop."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from eagc.controllers import CONTROL_MODES
+from eagc.errors import UsageError
+from eagc.outputs import prepare_out_dir, summary_of
+from eagc.simulate import simulate, stderr_progress
+from topology import load_case
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("case", help="shipped case name (e.g. five_bus) or a .toml / MATPOWER .m path")
+    p.add_argument("--control", choices=CONTROL_MODES, default="eagc")
+    p.add_argument("--duration", type=float, default=None,
+                   help="simulated seconds (default: the scenario's duration_s)")
+    p.add_argument("--scenario", default=None, help="scenario TOML overriding the case's [scenario]")
+    p.add_argument("--out", type=Path, default=None, help="output directory (default runs/CASE_CONTROL)")
+    p.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
+    p.add_argument("--no-plot", action="store_true", help="do not draw DIR/frequency.png")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):
+        raise UsageError(f"--duration must be a positive number of seconds (got {args.duration})")
+    case = load_case(args.case, args.scenario)
+    out = prepare_out_dir(args.out or Path("runs") / f"{case.name}_{args.control}", args.overwrite)
+    progress = None if args.quiet else stderr_progress(f"simulate {case.name} {args.control}")
+    res = simulate(case, args.control, args.duration, progress)
+    summary = summary_of(res)
+    np.savez_compressed(out / "trajectories.npz", **res.traj)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if not args.no_plot:
+        from eagc.figures import plot_run
+
+        plot_run(res.traj, out / "frequency.png", title=f"{case.name} — {args.control}",
+                 f_base_hz=case.f_base_hz, s_base_mva=case.s_base_mva,
+                 gen_ids=case.gens.ids, area_ids=case.areas.ids)
+    if not args.quiet:
+        worst = max(abs(v) for v in summary["freq_dev_final_hz"].values()) * 1e3
+        print(f"{case.name} {args.control}: {res.duration_s:g} s simulated in {res.wall_s:.2f} s wall; "
+              f"max |df| at the end {worst:.3f} mHz; wrote {out}/summary.json")
+    return 0

@@ -1,0 +1,134 @@
+"""Physics of the plant: equilibrium, Jacobian, accuracy against scipy, energy balance."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from plant_sim.energy import energy_balance
+from plant_sim.measure import load_powers
+from plant_sim.model import build_plant, jacobian, rhs
+from plant_sim.powerflow import admittance_matrix, solve_power_flow
+from plant_sim.simulator import PlantSimulator
+from topology import load_case
+from topology.load import build_case
+
+CASES = ["five_bus"]  # kundur_two_area added when shipped
+
+
+@pytest.fixture(scope="module", params=CASES)
+def case(request):
+    return load_case(request.param)
+
+
+def _quiet(case):
+    """The case with its scenario emptied (no disturbance)."""
+    raw = dict(case.raw)
+    raw["scenario"] = {"duration_s": 30.0}
+    return build_case(raw, case.source)
+
+
+def test_power_flow_balances(case):
+    op = solve_power_flow(case)
+    Y = admittance_matrix(case)
+    s_inj = op.v * np.conj(Y @ op.v)
+    load = np.zeros(len(op.v), complex)
+    np.add.at(load, case.loads.bus, case.loads.p + 1j * case.loads.q)
+    res = np.zeros(len(op.v), complex)
+    np.add.at(res, case.res.bus, case.res.p + 1j * case.res.q)
+    assert np.allclose(op.s_gen_bus - load + res, s_inj, atol=1e-10)
+    assert np.allclose(np.abs(op.v[case.gens.bus]), case.gens.v_set, atol=1e-10)
+
+
+def test_initial_state_is_equilibrium(case):
+    p, x0 = build_plant(case)
+    f = rhs(p, x0, np.zeros(case.gens.n), np.ones(case.loads.n), np.ones(case.res.n))
+    assert np.max(np.abs(f)) < 1e-7
+
+
+def test_analytic_jacobian_matches_finite_differences(case):
+    p, x0 = build_plant(case)
+    rng = np.random.default_rng(1)
+    x = x0 + 1e-3 * rng.standard_normal(p.n)
+    s, m = 1.1 * np.ones(case.loads.n), 0.9 * np.ones(case.res.n)
+    u = np.zeros(case.gens.n)
+    J = jacobian(p, x, s, m).toarray()
+    eps = 1e-6
+    E = np.eye(p.n) * eps
+    Jn = (rhs(p, x[:, None] + E, u, s, m) - rhs(p, x[:, None] - E, u, s, m)) / (2 * eps)
+    assert np.max(np.abs(J - Jn)) < 1e-5 * max(1.0, np.max(np.abs(J)))
+
+
+def test_undisturbed_run_does_not_drift(case):
+    sim = PlantSimulator(_quiet(case))
+    u = np.zeros(case.gens.n)
+    worst = 0.0
+    for _ in range(int(30.0 / 0.02)):
+        sim.advance(u, 0.02)
+        worst = max(worst, np.max(np.abs(sim.x[sim.plant.lay.omega] - 1.0)))
+    assert worst < 1e-6
+
+
+def test_fixed_step_matches_radau_reference():
+    """five_bus, +10 % load step at 1 s: omega within 1e-5 pu of solve_ivp Radau (rtol 1e-9) over 20 s."""
+    case = load_case("five_bus")
+    period, T = case.control["component_period_s"], 20.0
+    sim = PlantSimulator(case)
+    p, dist = sim.plant, sim.dist
+    u = np.zeros(case.gens.n)
+    n = round(T / period)
+    ours = np.empty((n, case.gens.n))
+    for k in range(n):
+        sim.advance(u, period)
+        ours[k] = sim.x[p.lay.omega]
+
+    def f(t, x):
+        tt = np.array([t])
+        return rhs(p, x, u, dist.load_scale(tt)[:, 0], dist.res_scale(tt)[:, 0])
+
+    def jac(t, x):
+        tt = np.array([t])
+        return jacobian(p, x, dist.load_scale(tt)[:, 0], dist.res_scale(tt)[:, 0])
+
+    te = period * np.arange(1, n + 1)
+    t_step = case.scenario.events[0].t
+    a = solve_ivp(f, (0, t_step), sim.x0, method="Radau", rtol=1e-9, atol=1e-11, jac=jac,
+                  t_eval=te[te <= t_step])
+    b = solve_ivp(f, (t_step, T), a.y[:, -1], method="Radau", rtol=1e-9, atol=1e-11, jac=jac,
+                  t_eval=te[te > t_step])
+    ref = np.hstack([a.y, b.y])[p.lay.omega].T
+    assert a.success and b.success
+    assert np.max(np.abs(ref - 1.0)) > 1e-3  # the step really moved the frequency
+    assert np.max(np.abs(ours - ref)) < 1e-5
+
+
+@pytest.mark.parametrize("control", ["primary", "eagc"])
+def test_energy_balance_every_sample(closed_loop, case, control):
+    res = closed_loop(case.name, control, 20.0)
+    assert len(res.traj["energy_residual"]) == round(20.0 / 0.02) + 1
+    assert np.max(np.abs(res.traj["energy_residual"])) < 1e-6
+
+
+def test_energy_balance_terms_not_trivial(case):
+    """The stored-energy term is what closes the balance during a transient."""
+    sim = PlantSimulator(case)
+    sim.advance(np.zeros(case.gens.n), case.scenario.events[0].t + 0.04)
+    eb = energy_balance(sim.plant, sim.x, sim.derivative(np.zeros(case.gens.n)))
+    assert abs(eb.stored_rate) > 1e-4
+    assert abs(eb.residual) < 1e-9
+    assert eb.loads == pytest.approx(np.sum(load_powers(sim.plant, sim.x)))
+
+
+def test_line_trip_redistributes_flow():
+    case = load_case("five_bus")
+    raw = dict(case.raw)
+    raw["scenario"] = {"duration_s": 5.0, "event": [{"kind": "line_trip", "t": 1.0, "line": "T3-4"}]}
+    sim = PlantSimulator(build_case(raw, case.source))
+    lay = sim.plant.lay
+    trip = case.lines.ids.index("T3-4")
+    for _ in range(150):
+        sim.advance(np.zeros(case.gens.n), 0.02)
+    assert not sim.plant.line_on[trip]
+    assert sim.x[lay.il_d.start + trip] == 0.0
+    assert np.all(np.abs(sim.x[lay.omega] - 1) < 0.05)  # stays synchronised

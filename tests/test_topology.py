@@ -1,0 +1,137 @@
+"""Case-file validation: every broken file gives a one-line TopologyError naming the entry."""
+
+from __future__ import annotations
+
+import copy
+import subprocess
+import sys
+
+import pytest
+
+from topology import TopologyError, load_case, shipped_cases
+from topology.load import build_case
+
+
+@pytest.fixture(scope="module")
+def raw():
+    return load_case("five_bus").raw
+
+
+def broken(raw, edit):
+    r = copy.deepcopy(raw)
+    edit(r)
+    return r
+
+
+def _set(table, idx, key, value):
+    def edit(r):
+        r[table][idx][key] = value
+    return edit
+
+
+def _del(table, idx, key):
+    def edit(r):
+        del r[table][idx][key]
+    return edit
+
+
+def _islanded(r):
+    # remove every line touching bus 1 -> bus 1 alone
+    r["line"] = [ln for ln in r["line"] if 1 not in (ln["from"], ln["to"])]
+
+
+def _area_without_generator(r):
+    r["area"].append({"id": 3, "name": "Area 3"})
+
+
+CASES = [
+    ("unknown bus", _set("line", 0, "to", 99), "line 'L1-2': 'to' names unknown bus 99"),
+    ("unknown gen bus", _set("generator", 0, "bus", 42), "generator 'G1': 'bus' names unknown bus 42"),
+    ("islanded", _islanded, "network is islanded: bus 1"),
+    ("zero reactance", _set("line", 1, "x", 0.0), "line 'L1-3': 'x' must be >0"),
+    ("negative resistance", _set("line", 2, "r", -0.01), "line 'L2-3': 'r' must be >=0"),
+    ("area without generator", _area_without_generator, "area '3' has no generator"),
+    ("missing parameter", _del("generator", 1, "H"), "generator 'G2': missing parameter 'H'"),
+    ("non-physical inertia", _set("generator", 2, "H", -3.0), "generator 'G4': 'H' must be >0"),
+    ("non-physical droop", _set("generator", 3, "r", 0.0), "generator 'G5': 'r' must be >0"),
+    ("wrong type", _set("load", 0, "p_mw", "three"), "load 'LD2': 'p_mw' must be int/float"),
+    ("unknown key", _set("bus", 0, "colour", "red"), "bus '1': unknown parameter 'colour'"),
+    ("nan", _set("generator", 0, "D", float("nan")), "generator 'G1': 'D' must be finite"),
+]
+
+
+@pytest.mark.parametrize("label,edit,expect", CASES, ids=[c[0] for c in CASES])
+def test_broken_case_is_rejected_with_named_entry(raw, label, edit, expect):
+    with pytest.raises(TopologyError) as exc:
+        build_case(broken(raw, edit), "five_bus.toml")
+    msg = str(exc.value)
+    assert expect in msg
+    assert "\n" not in msg
+
+
+def test_period_must_be_multiple_of_base(raw):
+    r = broken(raw, lambda r: r["control"].__setitem__("area_period_s", 0.03))
+    with pytest.raises(TopologyError, match="area_period_s"):
+        build_case(r, "x.toml")
+
+
+def test_two_slacks_rejected(raw):
+    r = broken(raw, _set("generator", 0, "slack", True))
+    with pytest.raises(TopologyError, match="exactly one generator must have slack"):
+        build_case(r, "x.toml")
+
+
+def test_scenario_event_validation(raw):
+    def edit(r):
+        r["scenario"]["event"][0]["loads"] = ["LD2", "nope"]
+    with pytest.raises(TopologyError, match="'loads' names unknown load 'nope'"):
+        build_case(broken(raw, edit), "x.toml")
+
+
+def test_shipped_cases_load():
+    assert "five_bus" in shipped_cases()
+    case = load_case("five_bus")
+    assert case.gens.n == 4 and case.n_areas == 2 and case.res.n == 1
+    assert case.lines.tie.sum() == 2  # two tie lines between the areas
+
+
+def test_machine_base_conversion():
+    case = load_case("five_bus")
+    # G1: H = 3 s on 3.5 MVA, S_b = 25 MVA -> M = 2*3*3.5/25
+    assert case.gens.M[0] == pytest.approx(2 * 3.0 * 3.5 / 25.0)
+    assert case.gens.x_d[0] == pytest.approx(0.25 * 25.0 / 3.5)
+
+
+def _cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "eagc.cli", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=120)
+
+
+def test_cli_broken_file_exit_2_one_line(tmp_path, raw):
+    bad = tmp_path / "bad.toml"
+    text = (load_case("five_bus").source and open(load_case("five_bus").source).read())
+    bad.write_text(text.replace('to = 2\nr = 0.04', 'to = 77\nr = 0.04', 1))
+    res = _cli("simulate", str(bad), "--duration", "1", "--out", str(tmp_path / "o"))
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "unknown bus 77" in lines[0]
+    assert "Traceback" not in res.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_cli_garbage_toml_and_unknown_case(tmp_path):
+    bad = tmp_path / "garbage.toml"
+    bad.write_text("this is = = not toml [[[")
+    res = _cli("modes", str(bad))
+    assert res.returncode == 2 and "not valid TOML" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+    res = _cli("simulate", "no_such_case")
+    assert res.returncode == 2 and "unknown case 'no_such_case'" in res.stderr
+
+
+def test_cli_unknown_option_exit_2_one_line():
+    res = _cli("simulate", "five_bus", "--control", "pid")
+    assert res.returncode == 2
+    assert len(res.stderr.strip().splitlines()) == 1 and "invalid choice" in res.stderr
+    res = _cli("simulate", "five_bus", "--frobnicate")
+    assert res.returncode == 2 and "unrecognized arguments" in res.stderr
