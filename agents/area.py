@@ -1,4 +1,4 @@
-"""Area level: E-AGC's area interaction variable and LQR (eqs. 8, 10), and conventional AGC.
+"""Area level: E-AGC's area interaction variable and LQR (eqs. 8, 12), and conventional AGC.
 
 Pure functions, one area at a time. Sums use math.fsum so the result does not depend on
 the order in which generator messages arrive.
@@ -26,7 +26,7 @@ class AreaParams:
 
 def area_params(period: float, tie_schedule: float, q_area: float,
                 r_weights: np.ndarray) -> AreaParams:
-    """Area LQR (eq. 10) gains from Q_r and R_r; u_s is shared by the same 1/R_i weights."""
+    """Area LQR (eq. 12) gains from Q_r and R_r; u_s is shared by the same 1/R_i weights."""
     gain = integrator_lqr_gain(q_area, r_weights)
     inv = 1.0 / np.asarray(r_weights, float)
     return AreaParams(period, tie_schedule, gain, inv / inv.sum())

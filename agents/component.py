@@ -1,4 +1,4 @@
-"""Component (generator) level of E-AGC: the paper's eqs. (5) and (7), in discrete time.
+"""Component (generator) level of E-AGC: the paper's eqs. (7) and (10), in discrete time.
 
 All functions are pure and vectorized over generators; a generator agent calls them
 with arrays of length one, ``eagc simulate`` with all generators at once, so both give
@@ -31,7 +31,7 @@ class ComponentParams:
 @dataclass(frozen=True)
 class ComponentState:
     p_e_lowpass: np.ndarray  # low-pass of P_e - P_m^ref (the washout's memory), pu
-    z_c: np.ndarray  # component interaction variable, pu*s (eq. 5)
+    z_c: np.ndarray  # component interaction variable, pu*s (eq. 7)
     v_applied: np.ndarray  # power command applied over the last period, pu
 
 
@@ -51,10 +51,10 @@ def component_step(prm: ComponentParams, st: ComponentState, p_e: np.ndarray,
                    ) -> tuple[ComponentState, np.ndarray]:
     """One period of a generator agent at t_k.
 
-    Eq. (7) through a washout:  v_c = kappa * HP(P_e - P_m^ref), HP = T_w s/(1 + T_w s),
+    Eq. (10) through a washout:  v_c = kappa * HP(P_e - P_m^ref), HP = T_w s/(1 + T_w s),
     so the local law damps the electrical-power swings but has no d.c. gain (the literal
     law leaves the load split neutral, docs/formulation.md).
-    Eq. (5) with the setpoint moved by the upper layers:
+    Eq. (7) with the setpoint moved by the upper layers:
         dz_c/dt = P_m^ref + v_applied - P_e   (commanded minus delivered power),
     integrated over the last period with the command that was applied over it.
     Returns the new state and u_AGC (pu speed) to hold over [t_k, t_k+1).

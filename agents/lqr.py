@@ -1,4 +1,4 @@
-"""LQR gains of the paper's area- and system-level problems (eqs. 10-11).
+"""LQR gains of the paper's area- and system-level problems (eqs. 12-13).
 
 Both layers have the model  dz/dt = B v  with z a scalar interaction variable,
 B = 1^(1 x N) (eqs. 8-9) and v the N control inputs (one per generator of the area, or one

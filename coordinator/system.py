@@ -1,4 +1,4 @@
-"""System level of E-AGC: the system interaction variable z_s and its LQR (eqs. 9, 11)."""
+"""System level of E-AGC: the system interaction variable z_s and its LQR (eqs. 9, 13)."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ class SystemParams:
 
 
 def system_params(period: float, q_system: float, r_areas: np.ndarray) -> SystemParams:
-    """System LQR (eq. 11): dz_s/dt = sum over areas of v_s,a; R_s = diag(r_areas)."""
+    """System LQR (eq. 13): dz_s/dt = sum over areas of v_s,a; R_s = diag(r_areas)."""
     return SystemParams(period, integrator_lqr_gain(q_system, r_areas))
 
 

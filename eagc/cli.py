@@ -14,6 +14,7 @@ from topology.errors import TopologyError
 VERBS = {
     "simulate": "run plant and controllers in one process",
     "modes": "eigenvalues of the linearised closed loop",
+    "demo": "compare primary, AGC and E-AGC on one case (figures and table)",
 }
 
 

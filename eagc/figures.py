@@ -41,3 +41,30 @@ def plot_run(traj: dict[str, np.ndarray], path: Path, *, title: str, f_base_hz: 
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_comparison(runs: dict[str, dict[str, np.ndarray]], path: Path, *, case) -> Path:
+    """Generator frequencies under each controller side by side (the paper's Figs. 2-3)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    titles = {"primary": "(a) primary control only", "agc": "(b) conventional AGC",
+              "eagc": "(c) E-AGC"}
+    fig, axes = plt.subplots(1, len(runs), figsize=(5 * len(runs), 4), sharey=True)
+    for ax, (ctl, tr) in zip(np.atleast_1d(axes), runs.items(), strict=True):
+        for i, g in enumerate(case.gens.ids):
+            area = case.areas.ids[case.gens.area[i]]
+            ax.plot(tr["t"], (tr["omega"][:, i] - 1) * case.f_base_hz * 1e3, lw=0.8,
+                    label=f"{g} (area {area})")
+        ax.set_title(titles.get(ctl, ctl))
+        ax.set_xlabel("time (s)")
+        ax.grid(alpha=0.3)
+    np.atleast_1d(axes)[0].set_ylabel("frequency deviation (mHz)")
+    np.atleast_1d(axes)[0].legend(fontsize=7)
+    fig.suptitle(f"{case.name}: frequency response")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

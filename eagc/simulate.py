@@ -91,7 +91,7 @@ def simulate(case: Case, control: str, duration: float | None = None,
     """Run the closed loop of ``case`` under ``control`` for ``duration`` s (scenario default).
 
     ``initial_z_c`` starts the generators' interaction variables away from zero (z_c(t_0)
-    of eq. 5), e.g. to show that the final state does not depend on it.
+    of eq. 7), e.g. to show that the final state does not depend on it.
     """
     if control not in CONTROL_MODES:
         raise ValueError(f"unknown control '{control}' (expected one of {', '.join(CONTROL_MODES)})")

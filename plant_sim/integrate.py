@@ -39,16 +39,20 @@ class RadauStepper:
         self.tol, self.max_iter = tol, max_iter
         self._lu = None
         self._h = None
+        self._z_prev: np.ndarray | None = None  # last step's stage increments (predictor)
         self.stats = {"steps": 0, "newton_iterations": 0, "factorisations": 0, "rhs_calls": 0}
 
     def invalidate(self) -> None:
-        """Forget the factorisation (call after a change of the plant's structure)."""
+        """Forget the factorisation and predictor (after a change of structure or inputs)."""
         self._lu = None
+        self._z_prev = None
 
     def _factor(self, t: float, x: np.ndarray, h: float) -> None:
         J = self.jac(t, x)
         big = sp.identity(3 * self.n, format="csc") - h * sp.kron(RADAU_A, J, format="csc")
         self._lu = spla.splu(big)
+        if self._h is not None and abs(self._h - h) > 1e-9 * h:
+            self._z_prev = None
         self._h = h
         self.stats["factorisations"] += 1
 
@@ -78,9 +82,12 @@ class RadauStepper:
         # stage times, kept strictly inside (t, t + h): inputs that step at a step boundary
         # are seen on the correct side whatever the rounding of t + h
         ts = t + np.minimum(RADAU_C, 1.0 - 1e-9) * h
-        f0 = self.rhs(t, x[:, None], np.array([t]))[:, 0]
-        self.stats["rhs_calls"] += 1
-        Z = np.outer(f0, RADAU_C * h)  # predictor: explicit Euler to each stage
+        if self._z_prev is not None and self._z_prev.shape == (n, 3):
+            Z = self._z_prev.copy()  # predictor: the last step's increments (same h)
+        else:
+            f0 = self.rhs(t, x[:, None], np.array([t]))[:, 0]
+            self.stats["rhs_calls"] += 1
+            Z = np.outer(f0, RADAU_C * h)  # predictor: explicit Euler to each stage
         scale = self.tol * (1.0 + np.abs(x))
         prev = np.inf
         for it in range(self.max_iter):
@@ -93,6 +100,7 @@ class RadauStepper:
             err = np.max(np.abs(dZ) / scale[:, None])
             if err <= 1.0:
                 self.stats["steps"] += 1
+                self._z_prev = Z
                 return x + Z[:, 2]
             if it > 0 and err > 0.9 * prev:
                 break

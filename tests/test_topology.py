@@ -135,3 +135,12 @@ def test_cli_unknown_option_exit_2_one_line():
     assert len(res.stderr.strip().splitlines()) == 1 and "invalid choice" in res.stderr
     res = _cli("simulate", "five_bus", "--frobnicate")
     assert res.returncode == 2 and "unrecognized arguments" in res.stderr
+
+
+def test_docs_table_is_generated_from_schema():
+    from pathlib import Path
+
+    from topology.docs import schema_markdown
+
+    page = Path(__file__).parents[1] / "docs" / "topology.md"
+    assert page.read_text() == schema_markdown(), "regenerate: python -m topology.docs > docs/topology.md"
