@@ -24,6 +24,7 @@ class Disturbances:
     load_events: tuple[Event, ...]
     res_tables: tuple[tuple[np.ndarray, np.ndarray], ...]  # per RES: (t, multiplier), linear
     line_trips: tuple[tuple[float, int], ...]  # (t, line index), sorted
+    res_kinks: tuple[float, ...] = ()  # times where a RES profile steps or changes slope
 
     def load_scale(self, ts: np.ndarray) -> np.ndarray:
         """Factor on each load's admittance at times ts: shape (n_load, len(ts))."""
@@ -51,10 +52,9 @@ class Disturbances:
         """Times where some input is not smooth: the integrator places a step boundary there."""
         pts = [ev.t for ev in self.load_events] + [ev.t_end for ev in self.load_events]
         pts += [t for t, _ in self.line_trips]
-        for tt, _ in self.res_tables:
-            if len(tt) <= 64:
-                pts += list(tt)
-        return np.unique(np.array(pts, float))
+        pts += list(self.res_kinks)
+        pts = np.unique(np.array(pts, float))
+        return pts[pts > 0.0]
 
 
 def build_disturbances(case: Case) -> Disturbances:
@@ -63,12 +63,15 @@ def build_disturbances(case: Case) -> Disturbances:
     load_events = tuple(ev for ev in sc.events if ev.kind in ("load_step", "load_ramp"))
     trips = tuple(sorted((ev.t, int(ev.targets[0])) for ev in sc.events if ev.kind == "line_trip"))
     tables: list[tuple[np.ndarray, np.ndarray]] = []
+    kinks: list[float] = []
     by_res = {pr.res: pr for pr in sc.res_profiles}
     for k in range(case.res.n):
         pr = by_res.get(k)
         tables.append(_profile_table(case, pr, sc.duration_s) if pr else
-                      (np.array([0.0, 1.0]), np.array([1.0, 1.0])))
-    return Disturbances(case.loads.n, load_events, tuple(tables), trips)
+                      (np.array([0.0]), np.array([1.0])))
+        if pr is not None and pr.kind in ("step", "ramp"):
+            kinks += [float(pr.params["t"]), float(pr.params.get("t_end", pr.params["t"]))]
+    return Disturbances(case.loads.n, load_events, tuple(tables), trips, tuple(kinks))
 
 
 def _profile_table(case: Case, pr: ResProfile, duration: float) -> tuple[np.ndarray, np.ndarray]:
@@ -76,7 +79,7 @@ def _profile_table(case: Case, pr: ResProfile, duration: float) -> tuple[np.ndar
     prm = pr.params
     eps = 1e-9
     if pr.kind == "constant":
-        return np.array([0.0, 1.0]), np.array([1.0, 1.0])
+        return np.array([0.0]), np.array([1.0])
     if pr.kind == "step":
         t, v = float(prm["t"]), float(prm["value"])
         return np.array([0.0, t, t + eps]), np.array([1.0, 1.0, v])

@@ -1,0 +1,90 @@
+"""Disturbance records and RES profiles: what the plant is driven by."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from eagc.simulate import simulate
+from plant_sim.disturbances import build_disturbances, stochastic_profile
+from topology import TopologyError, load_case
+from topology.load import build_case
+
+
+@pytest.fixture(scope="module")
+def five():
+    return load_case("five_bus")
+
+
+def with_scenario(case, scenario):
+    raw = copy.deepcopy(case.raw)
+    raw["scenario"] = scenario
+    return build_case(raw, case.source)
+
+
+def test_load_step_and_ramp_compose(five):
+    c = with_scenario(five, {"duration_s": 10.0, "event": [
+        {"kind": "load_step", "t": 1.0, "loads": ["LD2"], "scale": 1.2},
+        {"kind": "load_ramp", "t": 2.0, "t_end": 4.0, "loads": "all", "scale": 0.9}]})
+    d = build_disturbances(c)
+    s = d.load_scale(np.array([0.5, 1.0, 1.01, 3.0, 5.0]))
+    i2 = c.loads.ids.index("LD2")
+    assert np.allclose(s[i2], [1.0, 1.0, 1.2, 1.2 * 0.95, 1.2 * 0.9])
+    others = [k for k in range(c.loads.n) if k != i2]
+    assert np.allclose(s[others][:, -1], 0.9)
+    assert set(d.breakpoints()) == {1.0, 2.0, 4.0}
+
+
+def test_stochastic_profile_is_seeded_and_has_configured_spread():
+    t1, m1 = stochastic_profile(3, 0.2, 1.0, 0.05, 0.0, 2000.0)
+    t2, m2 = stochastic_profile(3, 0.2, 1.0, 0.05, 0.0, 2000.0)
+    _, m3 = stochastic_profile(4, 0.2, 1.0, 0.05, 0.0, 2000.0)
+    assert np.array_equal(m1, m2) and not np.array_equal(m1, m3)
+    assert np.std(m1) == pytest.approx(0.2, rel=0.1)
+    # correlation over one tau is about exp(-1)
+    lag = 20
+    r = np.corrcoef(m1[:-lag], m1[lag:])[0, 1]
+    assert r == pytest.approx(np.exp(-1), abs=0.08)
+
+
+def test_res_step_changes_injected_power(five):
+    c = with_scenario(five, {"duration_s": 3.0, "res_profile": [
+        {"res": "RES3", "kind": "step", "t": 1.0, "value": 0.5}]})
+    res = simulate(c, "primary", 3.0)
+    p = res.traj["res_p"] * c.s_base_mva
+    t = res.traj["t"]
+    assert p[t < 1.0] == pytest.approx(4.0, abs=1e-6)
+    assert p[-1] == pytest.approx(2.0, abs=0.02)  # 4 MW halved, through the current-loop lag
+    assert np.mean(res.traj["omega"][-20:]) < 1.0  # less RES: the frequency falls
+
+
+def test_csv_profile(tmp_path, five):
+    csv = tmp_path / "pv.csv"
+    csv.write_text("t_s,p_mw\n0,4.0\n1,4.0\n2,3.0\n10,3.0\n")
+    c = with_scenario(five, {"duration_s": 3.0, "res_profile": [
+        {"res": "RES3", "kind": "csv", "path": str(csv)}]})
+    d = build_disturbances(c)
+    assert np.allclose(d.res_scale(np.array([0.5, 1.5, 2.5]))[0], [1.0, 0.875, 0.75])
+
+
+def test_bad_csv_profile_is_a_topology_error(tmp_path, five):
+    csv = tmp_path / "bad.csv"
+    csv.write_text("time,power\n0,1\n")
+    c = with_scenario(five, {"duration_s": 3.0, "res_profile": [
+        {"res": "RES3", "kind": "csv", "path": str(csv)}]})
+    with pytest.raises(TopologyError, match="needs columns t_s,p_mw"):
+        build_disturbances(c)
+
+
+@pytest.mark.parametrize("event,msg", [
+    ({"kind": "load_bump", "t": 1.0}, "'kind' must be one of"),
+    ({"kind": "load_step", "t": -1.0, "scale": 1.1}, "'t' must be >= 0.0"),
+    ({"kind": "load_step", "t": 1.0, "scale": 0.0}, "'scale' must be > 0.0"),
+    ({"kind": "line_trip", "t": 1.0, "line": "L9-9"}, "names unknown line 'L9-9'"),
+    ({"kind": "load_step", "t": 1.0}, "missing key 'scale'"),
+])
+def test_bad_events_rejected(five, event, msg):
+    with pytest.raises(TopologyError, match=msg):
+        with_scenario(five, {"duration_s": 5.0, "event": [event]})
