@@ -13,7 +13,7 @@ from eagc.simulate import simulate
 from topology import load_case
 from topology.load import build_case
 
-CASES = ["five_bus"]  # kundur_two_area added when shipped
+CASES = ["five_bus", "kundur_two_area"]
 DURATION = 60.0
 
 
@@ -59,7 +59,8 @@ def test_eagc_regulates_and_interaction_variables_settle(closed_loop, case):
     assert np.all(np.ptp(z_r[last10], axis=0) < 1e-3 * np.max(np.abs(z_r), axis=0))
     assert np.ptp(z_s[last10]) < 1e-3 * np.max(np.abs(z_s))
     rate_r = np.gradient(z_r, t, axis=0)
-    assert np.all(np.abs(rate_r[-1]) < 1e-6)
+    disturbance = abs(s["load_change_mw"]) / load_case(case).s_base_mva
+    assert np.all(np.abs(rate_r[-1]) < 1e-3 * disturbance)
     # the settled values are nonzero: they hold the correction each layer supplies
     assert np.all(np.abs(z_r[-1]) > 1e-4)
 

@@ -38,8 +38,8 @@ def test_load_step_and_ramp_compose(five):
 
 
 def test_stochastic_profile_is_seeded_and_has_configured_spread():
-    t1, m1 = stochastic_profile(3, 0.2, 1.0, 0.05, 0.0, 2000.0)
-    t2, m2 = stochastic_profile(3, 0.2, 1.0, 0.05, 0.0, 2000.0)
+    _, m1 = stochastic_profile(3, 0.2, 1.0, 0.05, 0.0, 2000.0)
+    _, m2 = stochastic_profile(3, 0.2, 1.0, 0.05, 0.0, 2000.0)
     _, m3 = stochastic_profile(4, 0.2, 1.0, 0.05, 0.0, 2000.0)
     assert np.array_equal(m1, m2) and not np.array_equal(m1, m3)
     assert np.std(m1) == pytest.approx(0.2, rel=0.1)

@@ -14,7 +14,7 @@ from plant_sim.simulator import PlantSimulator
 from topology import load_case
 from topology.load import build_case
 
-CASES = ["five_bus"]  # kundur_two_area added when shipped
+CASES = ["five_bus", "kundur_two_area"]
 
 
 @pytest.fixture(scope="module", params=CASES)

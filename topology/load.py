@@ -248,7 +248,7 @@ def build_case(raw: dict[str, Any], source: str = "<dict>") -> Case:
     # a bus needs capacitance for its voltage state: line charging + shunt
     charging = np.zeros(len(buses))
     for k, ln in enumerate(lines):
-        charging[lf[k]] += ln["b"] / 2
+        charging[lf[k]] += ln["b"] / 2 / ln["tap"] ** 2  # as the model places it
         charging[lt[k]] += ln["b"] / 2
     total_b = charging + bus_shunt.imag
     min_b = float(head["min_bus_shunt_b"])

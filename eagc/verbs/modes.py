@@ -48,9 +48,9 @@ def main(args: argparse.Namespace) -> int:
     print(f"{'real (1/s)':>11} {'imag (rad/s)':>12} {'freq (Hz)':>9} {'damping':>8}  states")
     for r in shown:
         states = ", ".join(f"{s['name']} {s['participation']:.2f}" for s in r["states"])
+        damping = "       —" if r["zero"] else f"{100 * r['damping']:7.2f}%"
         tag = " (zero)" if r["zero"] else ""
-        print(f"{r['real']:11.4f} {r['imag']:12.4f} {r['freq_hz']:9.3f} {100 * r['damping']:7.2f}%  "
-              f"{states}{tag}")
+        print(f"{r['real']:11.4f} {r['imag']:12.4f} {r['freq_hz']:9.3f} {damping}  {states}{tag}")
     if len(shown) < len(rows):
         print(f"({len(rows) - len(shown)} faster modes not shown; --all lists them)")
     return 0

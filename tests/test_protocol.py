@@ -1,0 +1,88 @@
+"""Wire protocol: bytes that round-trip, messages rejected with the rule they break."""
+
+from __future__ import annotations
+
+import msgpack
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from wire.protocol import KINDS, Message, MessageError, decode, encode, json_schema, key, run_prefix
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+
+
+@st.composite
+def messages(draw):
+    kind = draw(st.sampled_from(sorted(KINDS)))
+    return Message(kind=kind, sender=draw(st.sampled_from(["gen/G1", "area/1", "plant", "system"])),
+                   seq=draw(st.integers(0, 2**40)), tick=draw(st.integers(0, 2**31)),
+                   t=draw(st.floats(0, 1e6)), ttl=draw(st.floats(1e-3, 1e3)),
+                   val={f: draw(finite) for f in KINDS[kind].fields})
+
+
+@given(messages())
+def test_round_trip_is_exact(msg):
+    data = encode(msg)
+    assert decode(data) == msg
+    assert encode(decode(data)) == data  # bytes are canonical
+
+
+@given(st.binary(max_size=300))
+def test_garbage_never_escapes_as_other_exception(data):
+    try:
+        decode(data)
+    except MessageError:
+        pass
+
+
+def _payload(**over):
+    base = {"v": 1, "kind": "u", "from": "gen/G1", "seq": 3, "tick": 7, "t": 0.14, "ttl": 0.1,
+            "val": {"u": 0.001}}
+    base.update(over)
+    return msgpack.packb(base)
+
+
+@pytest.mark.parametrize("over,rule", [
+    ({"v": 2}, "schema version 2"),
+    ({"kind": "zz"}, "unknown kind 'zz'"),
+    ({"seq": -1}, "negative seq"),
+    ({"t": float("nan")}, "t must be finite"),
+    ({"ttl": 0.0}, "ttl finite > 0"),
+    ({"val": {"u": float("inf")}}, "value 'u' must be a finite number"),
+    ({"val": {"u": "1"}}, "value 'u' must be a finite number"),
+    ({"val": {}}, "missing value 'u'"),
+    ({"val": {"u": 1.0, "w": 2.0}}, "unknown value 'w'"),
+    ({"tick": True}, "field 'tick' must be int"),
+    ({"extra": 1}, "unknown field 'extra'"),
+])
+def test_rejections_name_the_rule(over, rule):
+    with pytest.raises(MessageError, match=rule.replace("(", r"\(")):
+        decode(_payload(**over))
+
+
+def test_missing_field_and_non_map():
+    with pytest.raises(MessageError, match="missing field 'seq'"):
+        decode(msgpack.packb({"v": 1, "kind": "u", "from": "x", "tick": 0, "t": 0.0, "ttl": 1.0,
+                              "val": {"u": 0.0}}))
+    with pytest.raises(MessageError, match="not a map"):
+        decode(msgpack.packb([1, 2, 3]))
+    with pytest.raises(MessageError, match="undecodable"):
+        decode(b"\xc1")
+
+
+def test_key_layout_separates_runs():
+    k = key("run-a", "gen", "G1", "zc")
+    assert k == "eagc/run-a/gen/G1/zc"
+    assert key("r1", "area", "1", "cmd", target="G1") == "eagc/r1/area/1/cmd/G1"
+    assert run_prefix("run-a") == "eagc/run-a/**"
+    for bad in ["a/b", "*", "", "x y", "$x"]:
+        with pytest.raises(ValueError):
+            key(bad, "gen", "G1", "zc")
+
+
+def test_json_schema_lists_every_value_field():
+    for kind, spec in KINDS.items():
+        sch = json_schema(kind)
+        assert sch["properties"]["val"]["required"] == list(spec.fields)
+        assert sch["properties"]["kind"] == {"const": kind}

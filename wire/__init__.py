@@ -1,0 +1,1 @@
+"""Shared by every process: the message schema, key layout and (next) the Zenoh transport."""

@@ -1,0 +1,168 @@
+"""The message schema and the key-expression layout: the one place both are defined.
+
+Every message is a msgpack map (the envelope) with these fields:
+
+    v      schema version (int, SCHEMA_VERSION)
+    kind   message kind (str, a key of KINDS)
+    from   sender process name (str, e.g. "gen/G1")
+    seq    sender's sequence number on this key (int >= 0, +1 per message)
+    tick   base tick the message belongs to (int >= 0)
+    t      simulated time of that tick (float, s)
+    ttl    validity horizon (float, s of simulated time): stale after t + ttl
+    val    the kind's values (map str -> float), exactly the fields of KINDS[kind]
+
+Keys: ``eagc/<run-id>/<layer>/<id>/<kind>`` (one extra chunk names the receiver of a
+command), so concurrent runs with different run-ids never mix.
+Encoding and decoding are pure functions; ``decode`` rejects what does not fit.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+
+SCHEMA_VERSION = 1
+ROOT = "eagc"
+
+
+@dataclass(frozen=True)
+class Kind:
+    """One message kind: who sends it on which layer, and its value fields with units."""
+
+    layer: str  # layer chunk of the key of its sender
+    fields: dict[str, str]  # name -> unit/meaning
+    info: str
+
+
+KINDS: dict[str, Kind] = {
+    "meas": Kind("plant", {"omega": "pu speed", "p_e": "pu on S_b", "p_m": "pu", "valve": "pu"},
+                 "a generator's local measurements, plant -> its generator agent"),
+    "tie": Kind("plant", {"tie_export": "pu net export on tie lines", "freq": "pu COI speed"},
+                "an area's tie-line and frequency measurements, plant -> area agent"),
+    "zc": Kind("gen", {"z_c": "pu*s", "v_applied": "pu"},
+               "component interaction variable, generator agent -> its area (eq. 7)"),
+    "u": Kind("gen", {"u": "pu speed"}, "governor input u_AGC, generator agent -> plant"),
+    "cmd": Kind("area", {"v_up": "pu"},
+                "upper-layer power command for one generator, area agent -> generator agent"),
+    "zr": Kind("area", {"z_r": "pu*s", "ace": "pu"},
+               "area interaction variable, area agent -> coordinator (eq. 8)"),
+    "us": Kind("system", {"v_s": "pu", "z_s": "pu*s"},
+               "system command for one area, coordinator -> area agent (eqs. 9, 13)"),
+}
+
+_ID = re.compile(r"^[A-Za-z0-9_.-]+$")
+
+
+class MessageError(ValueError):
+    """A payload that is not a valid message; the text says which rule it broke."""
+
+
+def check_id(what: str, value: str) -> str:
+    """A key chunk must be non-empty and free of Zenoh's special characters."""
+    if not isinstance(value, str) or not _ID.match(value):
+        raise ValueError(f"{what} {value!r}: use letters, digits, '_', '.' or '-'")
+    return value
+
+
+def key(run_id: str, layer: str, ident: str, kind: str, target: str | None = None) -> str:
+    """Key expression of a message: eagc/<run>/<layer>/<id>/<kind>[/<target>]."""
+    parts = [ROOT, check_id("run id", run_id), layer, check_id("id", str(ident)), kind]
+    if target is not None:
+        parts.append(check_id("target", str(target)))
+    return "/".join(parts)
+
+
+def run_prefix(run_id: str) -> str:
+    """Key expression matching every message of a run."""
+    return f"{ROOT}/{check_id('run id', run_id)}/**"
+
+
+@dataclass(frozen=True)
+class Message:
+    kind: str
+    sender: str
+    seq: int
+    tick: int
+    t: float
+    ttl: float
+    val: dict[str, float]
+
+
+def encode(msg: Message) -> bytes:
+    """msgpack bytes of a message (fields in a fixed order, floats as float64)."""
+    spec = KINDS[msg.kind]
+    return msgpack.packb({
+        "v": SCHEMA_VERSION, "kind": msg.kind, "from": msg.sender, "seq": int(msg.seq),
+        "tick": int(msg.tick), "t": float(msg.t), "ttl": float(msg.ttl),
+        "val": {f: float(msg.val[f]) for f in spec.fields},
+    }, use_bin_type=True)
+
+
+_ENVELOPE = {"v": int, "kind": str, "from": str, "seq": int, "tick": int, "t": float,
+             "ttl": float, "val": dict}
+
+
+def decode(data: bytes) -> Message:
+    """Parse and validate a payload; raises MessageError naming the first rule broken."""
+    try:
+        obj = msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types on garbage
+        raise MessageError(f"undecodable: {type(exc).__name__}") from None
+    if not isinstance(obj, dict):
+        raise MessageError("not a map")
+    if set(obj) != set(_ENVELOPE):
+        missing = sorted(set(_ENVELOPE) - set(obj))
+        raise MessageError(f"missing field '{missing[0]}'" if missing
+                           else f"unknown field '{sorted(set(obj) - set(_ENVELOPE))[0]}'")
+    for name, typ in _ENVELOPE.items():
+        value = obj[name]
+        ok = isinstance(value, typ) and not isinstance(value, bool)
+        if typ is float:
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if not ok:
+            raise MessageError(f"field '{name}' must be {typ.__name__}")
+    if obj["v"] != SCHEMA_VERSION:
+        raise MessageError(f"schema version {obj['v']} (expected {SCHEMA_VERSION})")
+    spec = KINDS.get(obj["kind"])
+    if spec is None:
+        raise MessageError(f"unknown kind {obj['kind']!r}")
+    if obj["seq"] < 0 or obj["tick"] < 0:
+        raise MessageError("negative seq or tick")
+    if not (math.isfinite(obj["t"]) and obj["t"] >= 0 and math.isfinite(obj["ttl"])
+            and obj["ttl"] > 0):
+        raise MessageError("t must be finite >= 0 and ttl finite > 0")
+    val = obj["val"]
+    if set(val) != set(spec.fields):
+        missing = sorted(set(spec.fields) - set(val))
+        raise MessageError(f"{obj['kind']}: missing value '{missing[0]}'" if missing
+                           else f"{obj['kind']}: unknown value '{sorted(set(val) - set(spec.fields))[0]}'")
+    out: dict[str, float] = {}
+    for f in spec.fields:
+        x = val[f]
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+            raise MessageError(f"{obj['kind']}: value '{f}' must be a finite number")
+        out[f] = float(x)
+    return Message(obj["kind"], obj["from"], obj["seq"], obj["tick"], float(obj["t"]),
+                   float(obj["ttl"]), out)
+
+
+def json_schema(kind: str) -> dict[str, Any]:
+    """JSON Schema of one message kind (for MCAP schema records and docs/protocol.md)."""
+    spec = KINDS[kind]
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": f"eagc.{kind}", "description": spec.info, "type": "object",
+        "required": list(_ENVELOPE), "additionalProperties": False,
+        "properties": {
+            "v": {"const": SCHEMA_VERSION}, "kind": {"const": kind}, "from": {"type": "string"},
+            "seq": {"type": "integer", "minimum": 0}, "tick": {"type": "integer", "minimum": 0},
+            "t": {"type": "number", "minimum": 0}, "ttl": {"type": "number", "exclusiveMinimum": 0},
+            "val": {"type": "object", "additionalProperties": False, "required": list(spec.fields),
+                    "properties": {f: {"type": "number", "description": u}
+                                   for f, u in spec.fields.items()}},
+        },
+    }
