@@ -13,8 +13,16 @@ from topology.errors import TopologyError
 
 VERBS = {
     "simulate": "run plant and controllers in one process",
+    "run": "run every layer as its own process over Zenoh, recorded to MCAP",
     "modes": "eigenvalues of the linearised closed loop",
     "demo": "compare primary, AGC and E-AGC on one case (figures and table)",
+}
+# single processes of a run, started by hand: (verb, help, add_arguments, main) in verbs.process
+PROCESS_VERBS = {
+    "plant": ("the plant process of a run", "add_plant_arguments", "plant"),
+    "agent": ("a generator or area agent of a run", "add_agent_arguments", "agent"),
+    "coordinator": ("the coordinator of a run", "add_coordinator_arguments", "coordinator"),
+    "record": ("a recorder of a run", "add_record_arguments", "record"),
 }
 
 
@@ -33,6 +41,11 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_, description=mod.__doc__)
         mod.add_arguments(p)
         p.set_defaults(_main=mod.main)
+    proc = importlib.import_module("eagc.verbs.process")
+    for name, (help_, adder, fn) in PROCESS_VERBS.items():
+        p = sub.add_parser(name, help=help_, description=proc.__doc__)
+        getattr(proc, adder)(p)
+        p.set_defaults(_main=getattr(proc, fn))
     return parser
 
 

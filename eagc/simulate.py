@@ -112,7 +112,6 @@ def simulate(case: Case, control: str, duration: float | None = None,
     v_s = np.zeros(na)
     z_r = np.zeros(na)
     z_s = 0.0
-    ace = np.zeros(na)
     tr = Trajectory()
     eagc, agc = control == "eagc", control == "agc"
 
@@ -140,11 +139,8 @@ def simulate(case: Case, control: str, duration: float | None = None,
                 agcs[a], cmd = agc_step(ctl.agc[a], agcs[a], float(am.tie_export[a]),
                                         float(am.freq[a]))
                 v_up[ctl.area_gens[a]] = cmd
-                ace[a] = agcs[a].ace
-        if not agc:
-            for a in range(na):
-                ace[a] = (am.tie_export[a] - ctl.agc[a].tie_schedule) + ctl.natural_bias[a] * (
-                    am.freq[a] - 1.0)
+        # the ACE metric (natural bias), whatever the controller
+        ace = (am.tie_export - ctl.tie_schedule) + ctl.natural_bias * (am.freq - 1.0)
         _record(tr, sim, k * per.tick, gm, am, u, comp.v_applied, comp.z_c, z_r, z_s, ace)
         if k == n_ticks:
             break

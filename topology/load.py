@@ -350,6 +350,10 @@ def _build_control(src: str, raw: Any) -> dict[str, Any]:
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise TopologyError(f"{src}: [control]: '{key}' = {out[key]} must be a whole "
                                 f"multiple of component_period_s = {base}")
+    ratio = out["system_period_s"] / out["area_period_s"]
+    if abs(ratio - round(ratio)) > 1e-9:
+        raise TopologyError(f"{src}: [control]: 'system_period_s' = {out['system_period_s']} must "
+                            f"be a whole multiple of area_period_s = {out['area_period_s']}")
     return out
 
 

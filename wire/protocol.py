@@ -52,6 +52,11 @@ KINDS: dict[str, Kind] = {
                "area interaction variable, area agent -> coordinator (eq. 8)"),
     "us": Kind("system", {"v_s": "pu", "z_s": "pu*s"},
                "system command for one area, coordinator -> area agent (eqs. 9, 13)"),
+    "grid": Kind("plant", {"load_p": "pu total load", "res_p": "pu total RES",
+                           "energy_residual": "pu"},
+                 "whole-plant monitoring values, plant -> recorder and launcher"),
+    "eos": Kind("any", {"messages": "count of data messages this sender published"},
+                "end of stream: the sender has published everything"),
 }
 
 _ID = re.compile(r"^[A-Za-z0-9_.-]+$")
@@ -166,3 +171,41 @@ def json_schema(kind: str) -> dict[str, Any]:
                                    for f, u in spec.fields.items()}},
         },
     }
+
+
+class Keys:
+    """Every key expression of one run (the layout of docs/protocol.md)."""
+
+    def __init__(self, run_id: str):
+        self.run = check_id("run id", run_id)
+
+    def meas(self, gen: str) -> str:
+        return key(self.run, "plant", gen, "meas")
+
+    def tie(self, area: str) -> str:
+        return key(self.run, "plant", area, "tie")
+
+    def grid(self) -> str:
+        return key(self.run, "plant", "grid", "grid")
+
+    def zc(self, gen: str) -> str:
+        return key(self.run, "gen", gen, "zc")
+
+    def u(self, gen: str) -> str:
+        return key(self.run, "gen", gen, "u")
+
+    def cmd(self, area: str, gen: str) -> str:
+        return key(self.run, "area", area, "cmd", target=gen)
+
+    def zr(self, area: str) -> str:
+        return key(self.run, "area", area, "zr")
+
+    def us(self, area: str) -> str:
+        return key(self.run, "system", "coordinator", "us", target=area)
+
+    def eos(self, process: str) -> str:
+        layer, _, ident = process.partition("/")
+        return key(self.run, layer, ident or layer, "eos")
+
+    def all(self) -> str:
+        return run_prefix(self.run)

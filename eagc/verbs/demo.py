@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from eagc.controllers import CONTROL_MODES
+from agents.params import CONTROL_MODES
 from eagc.errors import UsageError
 from eagc.outputs import prepare_out_dir, summary_of
 from eagc.simulate import simulate, stderr_progress

@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 
-from eagc.controllers import CONTROL_MODES
+from agents.params import CONTROL_MODES
 from eagc.modes import ZERO_TOL, modes
 from topology import load_case
 

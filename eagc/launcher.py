@@ -1,0 +1,223 @@
+"""``eagc run``: start every process of a run, watch them, stop them, summarise the recording.
+
+The launcher opens an embedded Zenoh router on loopback (unless ``--connect`` names one),
+starts the recorder, the coordinator, the area agents, the generator agents and the plant
+as separate processes with the ``spawn`` start method, shows progress from the plant's
+grid messages, reports a process that dies (its name and exit code, or the loss of its
+liveliness token), stops everything on Ctrl-C, and finally computes ``summary.json``
+from the recording ``run.mcap``.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import queue
+import secrets
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from agents.process import area_main, gen_main
+from coordinator.process import main as coordinator_main
+from eagc.metrics import summarize
+from plant_sim.process import main as plant_main
+from recordings.recorder import main as recorder_main
+from recordings.trajectory import read_messages, trajectories
+from topology import load_case
+from topology.case import Case
+from wire.process import run_process
+from wire.protocol import Keys, decode
+from wire.runconf import RunConfig, process_names
+from wire.transport import Node, free_tcp_endpoint, open_router
+
+
+@dataclass
+class Child:
+    name: str
+    proc: mp.process.BaseProcess
+
+
+def new_run_id(case: str, control: str) -> str:
+    return f"{case}-{control}-{secrets.token_hex(3)}"
+
+
+def _targets(conf: RunConfig, case: Case, mcap_path: Path) -> list[tuple[str, tuple]]:
+    """(process name, (entry function, args...)) in start order: recorder first, plant last."""
+    out: list[tuple[str, tuple]] = [("recorder", (recorder_main, conf, str(mcap_path)))]
+    out.append(("coordinator", (coordinator_main, conf)))
+    out += [(f"area/{a}", (area_main, conf, str(a))) for a in case.areas.ids]
+    out += [(f"gen/{g}", (gen_main, conf, str(g))) for g in case.gens.ids]
+    out.append(("plant", (plant_main, conf)))
+    return out
+
+
+def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
+           quiet: bool = False) -> int:
+    """Run every process of ``conf``; returns the exit code of the run."""
+    case = load_case(conf.case, conf.scenario)
+    duration = conf.duration or case.scenario.duration_s
+    mcap_path = out_dir / "run.mcap"
+    router = None if connect else open_router(conf.endpoint)
+    ctx = mp.get_context("spawn")
+    children: dict[str, Child] = {}
+    status = 0
+    t_start = time.monotonic()
+    try:
+        with Node(conf.endpoint, conf.run_id, "launcher") as node:
+            lq = node.watch_liveliness(f"eagc/{conf.run_id}/alive/**")
+            gq = node.subscribe(Keys(conf.run_id).grid())
+            eq = node.subscribe(f"eagc/{conf.run_id}/*/*/eos")
+            for name, (fn, *args) in _targets(conf, case, mcap_path):
+                p = ctx.Process(target=run_process, args=(name, fn, *args), name=name)
+                p.start()
+                children[name] = Child(name, p)
+                if name == "recorder":
+                    _await_alive(lq, "recorder", children)
+            if not quiet:
+                print(f"eagc run: {len(children)} processes, run id {conf.run_id}, "
+                      f"endpoint {conf.endpoint}", file=sys.stderr, flush=True)
+            status = _monitor(children, lq, gq, eq, case, duration, conf, quiet)
+    except KeyboardInterrupt:
+        status = 130
+        print("eagc run: interrupted, stopping every process", file=sys.stderr, flush=True)
+    finally:
+        _stop_all(children)
+        if router is not None:
+            router.close()
+    if status == 0:
+        summary = summarize_recording(case, mcap_path, conf.control, duration)
+        summary["wall_s"] = round(time.monotonic() - t_start, 3)
+        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        if not quiet:
+            worst = max(abs(v) for v in summary["freq_dev_final_hz"].values()) * 1e3
+            print(f"{case.name} {conf.control} ({conf.clock}): {duration:g} s simulated in "
+                  f"{summary['wall_s']:.2f} s wall; max |df| at the end {worst:.3f} mHz; "
+                  f"wrote {out_dir}/summary.json and {mcap_path}", file=sys.stderr)
+    elif status != 130:
+        print(f"eagc run: failed; the recording so far is in {mcap_path}", file=sys.stderr)
+    return status
+
+
+def _await_alive(lq: queue.Queue, name: str, children: dict[str, Child],
+                 timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            who, up, _ = lq.get(timeout=0.2)
+        except queue.Empty:
+            if children[name].proc.exitcode is not None:
+                raise RuntimeError(f"{name} exited with code {children[name].proc.exitcode}")
+            continue
+        if who == name and up:
+            return
+    raise RuntimeError(f"{name} did not come alive within {timeout_s:g} s")
+
+
+def _monitor(children: dict[str, Child], lq: queue.Queue, gq: queue.Queue, eq: queue.Queue,
+             case: Case, duration: float, conf: RunConfig, quiet: bool,
+             grace_s: float = 0.05) -> int:
+    """Watch exit codes, liveliness and progress until every child has ended."""
+    tick = float(case.control["component_period_s"])
+    label = f"run {case.name} {conf.control} {conf.clock}"
+    last_print, t_sim = 0.0, 0.0
+    ended: set[str] = set()
+    finished: set[str] = set()  # sent their end-of-stream message
+    vanished: dict[str, int] = {}  # token gone at (ns), not yet explained
+    while True:
+        _drain(eq, lambda item: finished.add(decode(item.payload).sender))
+        _drain(lq, lambda item: vanished.setdefault(item[0], item[2])
+               if not item[1] and item[0] in children else None)
+        try:
+            while True:
+                t_sim = decode(gq.get_nowait().payload).tick * tick
+        except (queue.Empty, ValueError):
+            pass
+        for who, t_ns in list(vanished.items()):
+            if who in finished:
+                del vanished[who]
+            elif time.time_ns() - t_ns > grace_s * 1e9:
+                children[who].proc.join(0.5)
+                code = children[who].proc.exitcode
+                if code == 0:  # ended normally without an end-of-stream (the recorder)
+                    del vanished[who]
+                    continue
+                print(f"eagc run: lost {who} at {t_ns / 1e9:.6f}", file=sys.stderr, flush=True)
+                print(f"eagc run: process {who} died (exit code {code})", file=sys.stderr,
+                      flush=True)
+                return 1
+        for c in children.values():
+            code = c.proc.exitcode
+            if code is None or c.name in ended:
+                continue
+            ended.add(c.name)
+            if code != 0:
+                print(f"eagc run: process {c.name} died (exit code {code})", file=sys.stderr,
+                      flush=True)
+                return 1
+        if len(ended) == len(children):
+            if not quiet:
+                print(f"{label}: {duration:6.1f}/{duration:.1f} s (100 %)", file=sys.stderr)
+            return 0
+        now = time.monotonic()
+        if not quiet and now - last_print > 0.5:
+            last_print = now
+            print(f"{label}: {t_sim:6.1f}/{duration:.1f} s ({100 * t_sim / duration:3.0f} %)",
+                  file=sys.stderr, flush=True)
+        time.sleep(0.005)
+
+
+def _drain(q: queue.Queue, fn) -> None:
+    while True:
+        try:
+            item = q.get_nowait()
+        except queue.Empty:
+            return
+        try:
+            fn(item)
+        except ValueError:
+            pass
+
+
+def _stop_all(children: dict[str, Child], grace_s: float = 5.0) -> None:
+    """SIGINT to every live child (the recorder last, so it records their ends), then wait."""
+    order = [c for n, c in children.items() if n != "recorder"]
+    if "recorder" in children:
+        order.append(children["recorder"])
+    for c in order:
+        if c.proc.is_alive():
+            os.kill(c.proc.pid, signal.SIGINT)
+        if c.name == "recorder":
+            c.proc.join(grace_s)
+    deadline = time.monotonic() + grace_s
+    for c in order:
+        c.proc.join(max(0.0, deadline - time.monotonic()))
+        if c.proc.is_alive():
+            c.proc.terminate()
+            c.proc.join(1.0)
+        if c.proc.is_alive():
+            c.proc.kill()
+            c.proc.join()
+
+
+def summarize_recording(case: Case, mcap_path: Path, control: str, duration: float) -> dict:
+    """summary.json of a run, computed from its recording alone."""
+    traj = trajectories(case, ((k, d) for k, d, _, _ in read_messages(mcap_path)))
+    return summarize(traj, case=case.name, control=control, duration_s=duration,
+                     f_base_hz=case.f_base_hz, s_base_mva=case.s_base_mva,
+                     gen_ids=case.gens.ids, area_ids=case.areas.ids, cost_weights=case.gens.R,
+                     tie_schedule=traj["tie_export"][0])
+
+
+def default_config(case: str, control: str, clock: str, speed: float, duration: float | None,
+                   scenario: str | None, run_id: str | None, connect: str | None) -> RunConfig:
+    name = load_case(case, scenario).name
+    return RunConfig(case=case, control=control, run_id=run_id or new_run_id(name, control),
+                     endpoint=connect or free_tcp_endpoint(), clock=clock, speed=speed,
+                     duration=duration, scenario=scenario)
+
+
+__all__ = ["default_config", "launch", "process_names", "summarize_recording"]

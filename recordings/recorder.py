@@ -1,0 +1,139 @@
+"""The recorder process: every sample of the run, verbatim, into one MCAP file.
+
+One channel per key expression, message encoding ``msgpack``, one JSON-Schema schema per
+message kind; ``log_time`` = receive time, ``publish_time`` = the sender's Zenoh timestamp,
+``sequence`` = the sender's sequence number. Undecodable payloads are recorded too (on
+their key, sequence 0) and counted. Metadata hold the run's configuration; the case file
+is attached. The file is finished when every expected process has sent its end-of-stream
+count and that many messages have arrived from it, or on SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import subprocess
+import time
+from collections import Counter
+from pathlib import Path
+
+from mcap.writer import CompressionType, Writer
+
+from topology import load_case
+from wire.protocol import KINDS, MessageError, decode, json_schema
+from wire.runconf import RunConfig, process_names
+from wire.transport import Node
+
+PROFILE = "eagc"
+CHUNK_SIZE = 256 * 1024
+
+
+def package_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("eagc")
+    except Exception:  # not installed as a distribution
+        return "unknown"
+
+
+def git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                             timeout=5, cwd=Path(__file__).parent)
+        return out.stdout.strip() if out.returncode == 0 else "unknown"
+    except OSError:
+        return "unknown"
+
+
+class McapSink:
+    """MCAP writer with a channel per key and a schema per kind."""
+
+    def __init__(self, path: Path):
+        self._fh = open(path, "wb")
+        self.w = Writer(self._fh, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
+        self.w.start(profile=PROFILE, library=f"eagc {package_version()}")
+        self._schemas = {k: self.w.register_schema(f"eagc.{k}", "jsonschema",
+                                                   json.dumps(json_schema(k)).encode())
+                         for k in KINDS}
+        self._channels: dict[str, int] = {}
+        self.count: Counter[str] = Counter()
+
+    def channel(self, key: str) -> int:
+        ch = self._channels.get(key)
+        if ch is None:
+            kind = key.split("/")[4] if key.count("/") >= 4 else ""
+            ch = self.w.register_channel(key, "msgpack", self._schemas.get(kind, 0),
+                                         {"kind": kind})
+            self._channels[key] = ch
+        return ch
+
+    def write(self, key: str, data: bytes, recv_ns: int, sent_ns: int, seq: int) -> None:
+        self.w.add_message(self.channel(key), recv_ns, data, sent_ns or recv_ns, seq)
+        self.count[key] += 1
+
+    def close(self) -> None:
+        self.w.finish()
+        self._fh.close()
+
+
+def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
+         drain_timeout_s: float = 10.0) -> int:
+    case = load_case(conf.case, conf.scenario)
+    names = expected or process_names([str(g) for g in case.gens.ids],
+                                      [str(a) for a in case.areas.ids])
+    sink = McapSink(Path(out_path))
+    sink.w.add_metadata("run", {
+        "run_id": conf.run_id, "case": case.name, "control": conf.control, "clock": conf.clock,
+        "speed": str(conf.speed), "duration_s": str(conf.duration or case.scenario.duration_s),
+        "eagc_version": package_version(), "git_commit": git_commit()})
+    sink.w.add_metadata("control", {k: json.dumps(v) for k, v in case.control.items()})
+    sink.w.add_metadata("scenario", {"toml": json.dumps(case.raw.get("scenario", {}))})
+    src = Path(case.source)
+    if src.is_file():
+        now = time.time_ns()
+        sink.w.add_attachment(now, now, src.name, "application/toml", src.read_bytes())
+    if conf.scenario:
+        now = time.time_ns()
+        sink.w.add_attachment(now, now, Path(conf.scenario).name, "application/toml",
+                              Path(conf.scenario).read_bytes())
+    received_from: Counter[str] = Counter()
+    announced: dict[str, int] = {}
+    rejected: Counter[str] = Counter()
+    try:
+        with Node(conf.endpoint, conf.run_id, "recorder") as node:
+            q = node.subscribe(f"eagc/{conf.run_id}/**")
+            node.announce()
+            drain_deadline = None
+            while True:
+                try:
+                    item = q.get(timeout=0.2)
+                except queue.Empty:
+                    item = None
+                if item is not None:
+                    seq = 0
+                    try:
+                        msg = decode(item.payload)
+                        seq = msg.seq
+                        if msg.kind == "eos":
+                            announced[msg.sender] = int(msg.val["messages"])
+                        else:
+                            received_from[msg.sender] += 1
+                    except MessageError as exc:
+                        rejected[str(exc).split(":")[0]] += 1
+                    sink.write(item.key, item.payload, item.recv_ns, item.sent_ns, seq)
+                done = all(n in announced and received_from[n] >= announced[n] for n in names)
+                if done:
+                    break
+                if all(n in announced for n in names):
+                    drain_deadline = drain_deadline or time.monotonic() + drain_timeout_s
+                    if time.monotonic() > drain_deadline:
+                        break
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sink.w.add_metadata("counts", {
+            "received": json.dumps(dict(received_from)), "announced": json.dumps(announced),
+            "rejected": json.dumps(dict(rejected))})
+        sink.close()
+    return 0

@@ -1,0 +1,96 @@
+"""Rebuild a run's sampled trajectories from its messages (the recording alone suffices).
+
+The arrays have the layout of ``eagc.simulate.Trajectory`` (docs/outputs.md); values that
+a layer sends only on its own ticks (z_r, z_s) are held between them, as the monolithic
+loop holds them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+import numpy as np
+from mcap.reader import make_reader
+
+from agents.params import natural_bias
+from topology.case import Case
+from wire.protocol import Message, MessageError, decode
+
+
+def read_messages(path: Path) -> Iterator[tuple[str, bytes, int, int]]:
+    """(key, payload, log_time, publish_time) of every message of an MCAP file, in log order."""
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        for _, channel, message in reader.iter_messages(log_time_order=True):
+            yield channel.topic, message.data, message.log_time, message.publish_time
+
+
+def trajectories(case: Case, messages: Iterable[tuple[str, bytes]]) -> dict[str, np.ndarray]:
+    """Per-tick arrays from (key, payload) pairs of one run."""
+    gens = [str(g) for g in case.gens.ids]
+    areas = [str(a) for a in case.areas.ids]
+    gi = {g: i for i, g in enumerate(gens)}
+    ai = {a: i for i, a in enumerate(areas)}
+    rows: dict[str, dict[int, Message]] = {}
+    for key, data in messages:
+        try:
+            msg = decode(data)
+        except MessageError:
+            continue
+        rows.setdefault(key, {})[msg.tick] = msg
+    grid = rows.get(next((k for k in rows if k.endswith("/plant/grid/grid")), ""), {})
+    n = max(grid) + 1 if grid else 0
+    ng, na = len(gens), len(areas)
+    tick = float(case.control["component_period_s"])
+    out = {name: np.full((n, ng), np.nan) for name in ("omega", "p_e", "p_m", "u", "v_cmd", "z_c")}
+    out.update({name: np.full((n, na), np.nan) for name in ("z_r", "tie_export", "area_freq",
+                                                           "ace")})
+    out["z_s"] = np.full(n, np.nan)
+    for name in ("load_p", "res_p", "energy_residual"):
+        out[name] = np.array([grid[k].val[name] for k in range(n)]) if n else np.zeros(0)
+    out["t"] = tick * np.arange(n)
+    zr_at: dict[int, dict[int, float]] = {a: {} for a in range(na)}
+    zs_at: dict[int, float] = {}
+    for key, per_tick in rows.items():
+        parts = key.split("/")
+        layer, ident, kind = parts[2], parts[3], parts[4]
+        for k, m in per_tick.items():
+            if k >= n:
+                continue
+            if kind == "meas" and ident in gi:
+                i = gi[ident]
+                out["omega"][k, i], out["p_e"][k, i], out["p_m"][k, i] = (
+                    m.val["omega"], m.val["p_e"], m.val["p_m"])
+            elif kind == "zc" and ident in gi:
+                out["z_c"][k, gi[ident]] = m.val["z_c"]
+                out["v_cmd"][k, gi[ident]] = m.val["v_applied"]
+            elif kind == "u" and ident in gi:
+                out["u"][k, gi[ident]] = m.val["u"]
+            elif kind == "tie" and ident in ai:
+                out["tie_export"][k, ai[ident]] = m.val["tie_export"]
+                out["area_freq"][k, ai[ident]] = m.val["freq"]
+            elif kind == "zr" and ident in ai:
+                zr_at[ai[ident]][k] = m.val["z_r"]
+            elif kind == "us" and layer == "system":
+                zs_at[k] = m.val["z_s"]
+    for a in range(na):
+        out["z_r"][:, a] = _hold(zr_at[a], n)
+    out["z_s"] = _hold(zs_at, n)
+    out["ace"] = ace_metric(out, natural_bias(case)) if n else out["ace"]
+    return out
+
+
+def ace_metric(traj: dict[str, np.ndarray], natural_bias: np.ndarray) -> np.ndarray:
+    """ACE with the natural bias from the tie and frequency samples (tie schedule = tick 0)."""
+    return (traj["tie_export"] - traj["tie_export"][0]) + natural_bias * (traj["area_freq"] - 1.0)
+
+
+def _hold(values: dict[int, float], n: int) -> np.ndarray:
+    """Zero-order hold of values given at some ticks over ticks 0..n-1 (0 before the first)."""
+    out = np.zeros(n)
+    last = 0.0
+    for k in range(n):
+        last = values.get(k, last)
+        out[k] = last
+    return out

@@ -1,0 +1,74 @@
+"""What every process shell shares: entry wrapper, waiting for peers, numbered publishing."""
+
+from __future__ import annotations
+
+import queue
+import signal
+import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+from wire.mailbox import WaitTimeout
+from wire.protocol import Keys, Message
+from wire.runconf import RunConfig
+from wire.transport import Node
+
+
+class PeerTimeout(RuntimeError):
+    """Expected processes did not come alive in time."""
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def run_process(name: str, fn: Callable[..., int], *args: Any) -> None:
+    """Entry of a spawned process: SIGTERM behaves like SIGINT, errors are one line, exit code set."""
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        code = fn(*args)
+    except KeyboardInterrupt:
+        code = 130
+    except (WaitTimeout, PeerTimeout) as exc:
+        print(f"{name}: {exc}", file=sys.stderr, flush=True)
+        code = 1
+    sys.exit(code)
+
+
+def wait_for_peers(node: Node, names: list[str], timeout_s: float = 60.0) -> None:
+    """Block until every process in ``names`` holds its liveliness token."""
+    q = node.watch_liveliness(f"eagc/{node.run_id}/alive/**")
+    alive: set[str] = set()
+    deadline = time.monotonic() + timeout_s
+    while not set(names) <= alive:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            missing = sorted(set(names) - alive)
+            raise PeerTimeout(f"not alive after {timeout_s:g} s: {', '.join(missing)}")
+        try:
+            who, up, _ = q.get(timeout=min(left, 0.5))
+        except queue.Empty:
+            continue
+        (alive.add if up else alive.discard)(who)
+    time.sleep(0.1)  # let the peers' subscriptions settle on every route
+
+
+class Outbox:
+    """Publishes a process's messages with a sequence number per key."""
+
+    def __init__(self, node: Node, conf: RunConfig):
+        self.node = node
+        self.keys = Keys(conf.run_id)
+        self._seq: dict[str, int] = {}
+
+    def send(self, key: str, kind: str, tick: int, t: float, ttl: float,
+             val: dict[str, float]) -> None:
+        seq = self._seq.get(key, 0)
+        self._seq[key] = seq + 1
+        self.node.put(key, Message(kind, self.node.process, seq, tick, t, ttl, val))
+
+    def end_of_stream(self) -> None:
+        """Tell the recorder how many data messages this process published."""
+        count = float(self.node.sent)
+        self.send(self.keys.eos(self.node.process), "eos", 0, 0.0, 1.0, {"messages": count})

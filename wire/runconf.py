@@ -1,0 +1,26 @@
+"""What every process of a run is started with (plain values: picklable for ``spawn``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+CLOCKS = ("lockstep", "realtime")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    case: str  # shipped case name or path; every process loads it itself
+    control: str  # primary | agc | eagc
+    run_id: str
+    endpoint: str  # Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447
+    clock: str = "lockstep"
+    speed: float = 1.0  # real-time pacing factor (2 = twice as fast as the wall clock)
+    duration: float | None = None  # simulated seconds (default: the scenario's)
+    scenario: str | None = None
+    wait_timeout_s: float = 30.0  # lock-step: longest wait for a due message
+
+
+def process_names(gen_ids: list, area_ids: list) -> list[str]:
+    """Names of the processes of a run (also their liveliness-token suffixes)."""
+    return (["plant"] + [f"gen/{g}" for g in gen_ids] + [f"area/{a}" for a in area_ids]
+            + ["coordinator"])

@@ -1,0 +1,149 @@
+"""Zenoh transport shared by every process: sessions, timestamped puts, queued subscriptions,
+liveliness. Thin: all message content lives in :mod:`wire.protocol`.
+
+A process opens one session (``Node``) that connects to the run's endpoint (the launcher's
+embedded router on loopback, or a router given with ``--connect``), with multicast
+scouting off. Every put carries a Zenoh timestamp from the session's hybrid logical clock.
+Subscriptions deliver into a ``queue.Queue`` (a control loop reads it in its own time).
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import socket
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from wire.protocol import ROOT, Message, check_id, encode
+
+_SESSION_TIMEOUT_S = 10.0
+
+
+def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
+    """A loopback TCP endpoint with a port no one listens on right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return f"tcp/{host}:{s.getsockname()[1]}"
+
+
+def session_config(connect: list[str] | None = None, listen: list[str] | None = None,
+                   mode: str = "peer") -> zenoh.Config:
+    """Zenoh configuration: explicit endpoints only, no multicast scouting."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+        conf.insert_json5("connect/timeout_ms", json.dumps(int(_SESSION_TIMEOUT_S * 1000)))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+    return conf
+
+
+def alive_key(run_id: str, process: str) -> str:
+    """Liveliness token key of a process named like 'gen/G1', 'area/1', 'plant'."""
+    return f"{ROOT}/{check_id('run id', run_id)}/alive/{process}"
+
+
+def timestamp_ns(sample: zenoh.Sample) -> int:
+    """The sender's Zenoh timestamp of a sample in ns since the UNIX epoch (0 if none)."""
+    ts = sample.timestamp
+    return 0 if ts is None else int(ts.get_time_as_ntp64().as_nanos())
+
+
+@dataclass
+class Received:
+    key: str
+    payload: bytes
+    sent_ns: int  # sender's Zenoh timestamp
+    recv_ns: int  # local receive time (time.time_ns)
+
+
+class Node:
+    """One process's Zenoh session with its publishers, subscriptions and liveliness token."""
+
+    def __init__(self, endpoint: str, run_id: str, process: str, mode: str = "peer"):
+        self.run_id = check_id("run id", run_id)
+        self.process = process
+        self.session = zenoh.open(session_config(connect=[endpoint], mode=mode))
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._subs: list[Any] = []
+        self._token = None
+        self.sent = 0
+
+    # lifetime -------------------------------------------------------------------------
+    def __enter__(self) -> Node:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Undeclare everything, then close the session (an open one can hang exit)."""
+        if self.session is None:
+            return
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+        for s in self._subs:
+            s.undeclare()
+        for p in self._pubs.values():
+            p.undeclare()
+        self._subs.clear()
+        self._pubs.clear()
+        self.session.close()
+        self.session = None
+
+    def announce(self) -> None:
+        """Declare this process's liveliness token (after its subscriptions exist)."""
+        self._token = self.session.liveliness().declare_token(alive_key(self.run_id, self.process))
+
+    # publishing -----------------------------------------------------------------------
+    def put(self, key: str, msg: Message) -> bytes:
+        data = encode(msg)
+        self.put_bytes(key, data)
+        return data
+
+    def put_bytes(self, key: str, data: bytes) -> None:
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=True,
+                reliability=zenoh.Reliability.RELIABLE)
+            self._pubs[key] = pub
+        pub.put(data, timestamp=self.session.new_timestamp())
+        self.sent += 1
+
+    # receiving ------------------------------------------------------------------------
+    def subscribe(self, key_expr: str, q: queue.Queue | None = None) -> queue.Queue:
+        """Deliver every sample on ``key_expr`` into a queue of :class:`Received`."""
+        q = q if q is not None else queue.Queue()
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            q.put(Received(str(sample.key_expr), sample.payload.to_bytes(), timestamp_ns(sample),
+                           time.time_ns()))
+
+        self._subs.append(self.session.declare_subscriber(key_expr, on_sample))
+        return q
+
+    def watch_liveliness(self, key_expr: str, q: queue.Queue | None = None) -> queue.Queue:
+        """Queue of (process name, alive: bool, wall time ns) for tokens under ``key_expr``."""
+        q = q if q is not None else queue.Queue()
+        prefix = f"{ROOT}/{self.run_id}/alive/"
+
+        def on_token(sample: zenoh.Sample) -> None:
+            name = str(sample.key_expr).removeprefix(prefix)
+            q.put((name, sample.kind == zenoh.SampleKind.PUT, time.time_ns()))
+
+        self._subs.append(self.session.liveliness().declare_subscriber(key_expr, on_token,
+                                                                       history=True))
+        return q
+
+
+def open_router(endpoint: str) -> zenoh.Session:
+    """An embedded Zenoh router listening on ``endpoint`` (no external daemon needed)."""
+    return zenoh.open(session_config(listen=[endpoint], mode="router"))
