@@ -31,7 +31,7 @@ class Periods:
     agc: int
 
     def n_ticks(self, duration: float) -> int:
-        return int(round(duration / self.tick))
+        return round(duration / self.tick)
 
     def is_area_tick(self, k: int) -> bool:
         return k % self.area == 0

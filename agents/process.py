@@ -89,8 +89,9 @@ def gen_main(conf: RunConfig, gen_id: str) -> int:
                 box.forget_before(k)
             state, u = component_step(own, state, np.array([meas.val["p_e"]]), np.array([v_up]),
                                       local_control=local)
-            out.send(keys.zc(gen_id), "zc", k, k * tick, per.area * tick * 2,
-                     {"z_c": state.z_c[0], "v_applied": state.v_applied[0]})
+            if per.is_area_tick(k):  # the area reads z_c at its own period only
+                out.send(keys.zc(gen_id), "zc", k, k * tick, per.area * tick * 2,
+                         {"z_c": state.z_c[0], "v_applied": state.v_applied[0]})
             out.send(keys.u(gen_id), "u", k, k * tick, 2 * tick, {"u": u[0]})
         out.end_of_stream()
     return 0

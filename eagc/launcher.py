@@ -75,6 +75,8 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
                 p = ctx.Process(target=run_process, args=(name, fn, *args), name=name)
                 p.start()
                 children[name] = Child(name, p)
+                if not quiet:
+                    print(f"eagc run: started {name} (pid {p.pid})", file=sys.stderr, flush=True)
                 if name == "recorder":
                     _await_alive(lq, "recorder", children)
             if not quiet:
@@ -110,7 +112,7 @@ def _await_alive(lq: queue.Queue, name: str, children: dict[str, Child],
             who, up, _ = lq.get(timeout=0.2)
         except queue.Empty:
             if children[name].proc.exitcode is not None:
-                raise RuntimeError(f"{name} exited with code {children[name].proc.exitcode}")
+                raise RuntimeError(f"{name} exited with code {children[name].proc.exitcode}") from None
             continue
         if who == name and up:
             return
@@ -140,7 +142,7 @@ def _monitor(children: dict[str, Child], lq: queue.Queue, gq: queue.Queue, eq: q
             if who in finished:
                 del vanished[who]
             elif time.time_ns() - t_ns > grace_s * 1e9:
-                children[who].proc.join(0.5)
+                children[who].proc.join(2.0)
                 code = children[who].proc.exitcode
                 if code == 0:  # ended normally without an end-of-stream (the recorder)
                     del vanished[who]
@@ -155,6 +157,9 @@ def _monitor(children: dict[str, Child], lq: queue.Queue, gq: queue.Queue, eq: q
                 continue
             ended.add(c.name)
             if code != 0:
+                seen_ns = vanished.get(c.name, time.time_ns())  # token loss, if that came first
+                print(f"eagc run: lost {c.name} at {seen_ns / 1e9:.6f}", file=sys.stderr,
+                      flush=True)
                 print(f"eagc run: process {c.name} died (exit code {code})", file=sys.stderr,
                       flush=True)
                 return 1

@@ -28,7 +28,7 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
     case = load_case(conf.case, conf.scenario)
     sim = PlantSimulator(case)
     tick = float(case.control["component_period_s"])
-    n_ticks = int(round((conf.duration or case.scenario.duration_s) / tick))
+    n_ticks = round((conf.duration or case.scenario.duration_s) / tick)
     gens = [str(g) for g in case.gens.ids]
     areas = [str(a) for a in case.areas.ids]
     ttl = 2 * tick
@@ -57,6 +57,12 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
             for a, aid in enumerate(areas):
                 out.send(keys.tie(aid), "tie", k, t, ttl,
                          {"tie_export": am.tie_export[a], "freq": am.freq[a]})
+            # network energy balance: independent of u, so sent before waiting for it
+            eb = energy_balance(sim.plant, x, sim.derivative(u))
+            out.send(keys.grid(), "grid", k, t, ttl, {
+                "load_p": float(np.sum(load_powers(sim.plant, x))),
+                "res_p": float(np.sum(res_powers(sim.plant, x))),
+                "energy_residual": eb.residual})
             if conf.clock == "lockstep":
                 u = np.array([box.take(keys.u(g), k).val["u"] for g in gens])
             else:
@@ -66,11 +72,6 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
                     if m is not None:
                         u[i] = m.val["u"]
                 box.forget_before(k)
-            eb = energy_balance(sim.plant, x, sim.derivative(u))
-            out.send(keys.grid(), "grid", k, t, ttl, {
-                "load_p": float(np.sum(load_powers(sim.plant, x))),
-                "res_p": float(np.sum(res_powers(sim.plant, x))),
-                "energy_residual": eb.residual})
             if k == n_ticks:
                 break
             sim.advance(u, tick)

@@ -20,7 +20,7 @@ from pathlib import Path
 from mcap.writer import CompressionType, Writer
 
 from topology import load_case
-from wire.protocol import KINDS, MessageError, decode, json_schema
+from wire.protocol import KINDS, Keys, Message, MessageError, decode, json_schema, peek
 from wire.runconf import RunConfig, process_names
 from wire.transport import Node
 
@@ -111,19 +111,27 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
                 except queue.Empty:
                     item = None
                 if item is not None:
+                    head = peek(item.payload)
                     seq = 0
-                    try:
-                        msg = decode(item.payload)
-                        seq = msg.seq
-                        if msg.kind == "eos":
-                            announced[msg.sender] = int(msg.val["messages"])
+                    if head is None or head[0] not in KINDS:
+                        try:
+                            decode(item.payload)
+                        except MessageError as exc:
+                            rejected[str(exc).split(":")[0]] += 1
+                    else:
+                        kind, sender, seq = head
+                        if kind == "eos":
+                            try:
+                                announced[sender] = int(decode(item.payload).val["messages"])
+                            except MessageError as exc:
+                                rejected[str(exc).split(":")[0]] += 1
                         else:
-                            received_from[msg.sender] += 1
-                    except MessageError as exc:
-                        rejected[str(exc).split(":")[0]] += 1
+                            received_from[sender] += 1
                     sink.write(item.key, item.payload, item.recv_ns, item.sent_ns, seq)
                 done = all(n in announced and received_from[n] >= announced[n] for n in names)
                 if done:
+                    node.put(Keys(conf.run_id).eos("recorder"), Message(
+                        "eos", "recorder", 0, 0, 0.0, 1.0, {"messages": 0.0}))
                     break
                 if all(n in announced for n in names):
                     drain_deadline = drain_deadline or time.monotonic() + drain_timeout_s

@@ -1,8 +1,8 @@
 """Rebuild a run's sampled trajectories from its messages (the recording alone suffices).
 
-The arrays have the layout of ``eagc.simulate.Trajectory`` (docs/outputs.md); values that
-a layer sends only on its own ticks (z_r, z_s) are held between them, as the monolithic
-loop holds them.
+The arrays have the layout of ``eagc.simulate.Trajectory`` (docs/outputs.md). Values a
+layer sends only on its own ticks are held between them: z_r and z_s as the monolithic loop
+holds them; z_c, which generators send at the area period, is exact at area ticks.
 """
 
 from __future__ import annotations
@@ -51,6 +51,7 @@ def trajectories(case: Case, messages: Iterable[tuple[str, bytes]]) -> dict[str,
         out[name] = np.array([grid[k].val[name] for k in range(n)]) if n else np.zeros(0)
     out["t"] = tick * np.arange(n)
     zr_at: dict[int, dict[int, float]] = {a: {} for a in range(na)}
+    zc_at: dict[int, dict[int, float]] = {i: {} for i in range(ng)}
     zs_at: dict[int, float] = {}
     for key, per_tick in rows.items():
         parts = key.split("/")
@@ -63,8 +64,7 @@ def trajectories(case: Case, messages: Iterable[tuple[str, bytes]]) -> dict[str,
                 out["omega"][k, i], out["p_e"][k, i], out["p_m"][k, i] = (
                     m.val["omega"], m.val["p_e"], m.val["p_m"])
             elif kind == "zc" and ident in gi:
-                out["z_c"][k, gi[ident]] = m.val["z_c"]
-                out["v_cmd"][k, gi[ident]] = m.val["v_applied"]
+                zc_at[gi[ident]][k] = m.val["z_c"]
             elif kind == "u" and ident in gi:
                 out["u"][k, gi[ident]] = m.val["u"]
             elif kind == "tie" and ident in ai:
@@ -76,6 +76,10 @@ def trajectories(case: Case, messages: Iterable[tuple[str, bytes]]) -> dict[str,
                 zs_at[k] = m.val["z_s"]
     for a in range(na):
         out["z_r"][:, a] = _hold(zr_at[a], n)
+    for i in range(ng):
+        out["z_c"][:, i] = _hold(zc_at[i], n)
+    # the power command a generator applied: u = (r/K_t) v, so v = (K_t/r) u
+    out["v_cmd"] = case.gens.K_t / case.gens.r * out["u"]
     out["z_s"] = _hold(zs_at, n)
     out["ace"] = ace_metric(out, natural_bias(case)) if n else out["ace"]
     return out

@@ -15,7 +15,7 @@ from wire.protocol import Message, MessageError, decode
 from wire.transport import Received
 
 
-class WaitTimeout(RuntimeError):
+class WaitTimeoutError(RuntimeError):
     """A message a lock-step process needs did not arrive in time."""
 
 
@@ -60,7 +60,7 @@ class Mailbox:
         while (key, tick) not in self._box:
             left = deadline - time.monotonic()
             if left <= 0:
-                raise WaitTimeout(f"no message on {key} for tick {tick} within {self.timeout_s:g} s")
+                raise WaitTimeoutError(f"no message on {key} for tick {tick} within {self.timeout_s:g} s")
             self.pump(timeout=min(left, 0.5))
         return self._box.pop((key, tick))
 

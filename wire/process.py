@@ -2,20 +2,22 @@
 
 from __future__ import annotations
 
+import os
 import queue
+import resource
 import signal
 import sys
 import time
 from collections.abc import Callable
 from typing import Any
 
-from wire.mailbox import WaitTimeout
+from wire.mailbox import WaitTimeoutError
 from wire.protocol import Keys, Message
 from wire.runconf import RunConfig
 from wire.transport import Node
 
 
-class PeerTimeout(RuntimeError):
+class PeerTimeoutError(RuntimeError):
     """Expected processes did not come alive in time."""
 
 
@@ -28,9 +30,12 @@ def run_process(name: str, fn: Callable[..., int], *args: Any) -> None:
     signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         code = fn(*args)
+        if os.environ.get("EAGC_CPU_REPORT"):
+            ru = resource.getrusage(resource.RUSAGE_SELF)
+            print(f"{name}: cpu user {ru.ru_utime:.2f} s sys {ru.ru_stime:.2f} s", file=sys.stderr)
     except KeyboardInterrupt:
         code = 130
-    except (WaitTimeout, PeerTimeout) as exc:
+    except (WaitTimeoutError, PeerTimeoutError) as exc:
         print(f"{name}: {exc}", file=sys.stderr, flush=True)
         code = 1
     sys.exit(code)
@@ -45,7 +50,7 @@ def wait_for_peers(node: Node, names: list[str], timeout_s: float = 60.0) -> Non
         left = deadline - time.monotonic()
         if left <= 0:
             missing = sorted(set(names) - alive)
-            raise PeerTimeout(f"not alive after {timeout_s:g} s: {', '.join(missing)}")
+            raise PeerTimeoutError(f"not alive after {timeout_s:g} s: {', '.join(missing)}")
         try:
             who, up, _ = q.get(timeout=min(left, 0.5))
         except queue.Empty:

@@ -209,3 +209,18 @@ class Keys:
 
     def all(self) -> str:
         return run_prefix(self.run)
+
+
+def peek(data: bytes) -> tuple[str, str, int] | None:
+    """(kind, sender, seq) of a payload without full validation, or None if it is no envelope.
+
+    For the recorder, which stores every payload verbatim and only needs these to index it.
+    """
+    try:
+        obj = msgpack.unpackb(data, raw=False)
+        kind, sender, seq = obj["kind"], obj["from"], obj["seq"]
+    except Exception:
+        return None
+    if not (isinstance(kind, str) and isinstance(sender, str) and isinstance(seq, int)):
+        return None
+    return kind, sender, seq

@@ -112,7 +112,7 @@ class Node:
         pub = self._pubs.get(key)
         if pub is None:
             pub = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK, express=True,
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=False,
                 reliability=zenoh.Reliability.RELIABLE)
             self._pubs[key] = pub
         pub.put(data, timestamp=self.session.new_timestamp())

@@ -36,7 +36,8 @@ def add_run_arguments(p: argparse.ArgumentParser, need_id: bool = False) -> None
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_run_arguments(p)
-    p.add_argument("--out", type=Path, default=None, help="output directory (default runs/CASE_CONTROL_CLOCK)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="output directory (default runs/CASE_CONTROL_CLOCK)")
     p.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
     p.add_argument("--quiet", action="store_true")
 

@@ -1,0 +1,192 @@
+"""The distributed runtime on loopback: real Zenoh sessions, real processes, real MCAP files."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from eagc.simulate import simulate
+from recordings.trajectory import read_messages, trajectories
+from topology import load_case
+from wire.transport import free_tcp_endpoint, open_router
+
+EAGC = [sys.executable, "-m", "eagc.cli"]
+
+
+def eagc_run(*args, timeout=240):
+    return subprocess.run([*EAGC, "run", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def recorded(path: Path):
+    return [(k, d) for k, d, _, _ in read_messages(path)]
+
+
+def per_channel(messages, run_id: str):
+    out = defaultdict(list)
+    for k, d in messages:
+        out[k.replace(f"/{run_id}/", "/RUN/")].append(d)
+    return out
+
+
+@pytest.mark.parametrize("control,duration", [("eagc", 60.0), ("agc", 30.0)])
+def test_lockstep_equals_monolithic(tmp_path, control, duration):
+    res = eagc_run("five_bus", "--control", control, "--duration", str(duration),
+                   "--out", str(tmp_path), "--quiet")
+    assert res.returncode == 0, res.stderr
+    case = load_case("five_bus")
+    dist = trajectories(case, recorded(tmp_path / "run.mcap"))
+    mono = simulate(case, control, duration).traj
+    assert dist["omega"].shape == mono["omega"].shape
+    assert np.max(np.abs(dist["omega"] - mono["omega"])) <= 1e-9
+    for key in ("p_e", "u", "v_cmd", "z_r", "z_s", "tie_export", "ace", "energy_residual"):
+        assert np.max(np.abs(dist[key] - mono[key])) <= 1e-9, key
+    area_ticks = np.arange(0, len(mono["t"]), 5)  # z_c travels at the area period
+    assert np.max(np.abs(dist["z_c"][area_ticks] - mono["z_c"][area_ticks])) <= 1e-9
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert set(summary) >= {"freq_dev_final_hz", "osc_rms_mhz", "ace_final_mw", "z", "gen_share"}
+
+
+def test_two_lockstep_runs_record_identical_bytes(tmp_path):
+    runs = []
+    for name in ("a", "b"):
+        res = eagc_run("five_bus", "--control", "eagc", "--duration", "10", "--run-id",
+                       f"det-{name}", "--out", str(tmp_path / name), "--quiet")
+        assert res.returncode == 0, res.stderr
+        runs.append(per_channel(recorded(tmp_path / name / "run.mcap"), f"det-{name}"))
+    a, b = runs
+    assert set(a) == set(b) and len(a) >= 20
+    for channel in a:
+        assert a[channel] == b[channel], channel  # same payloads, same order
+    assert sum(len(v) for v in a.values()) > 5000
+
+
+def test_realtime_run_completes_and_regulates(tmp_path):
+    t0 = time.monotonic()
+    res = eagc_run("five_bus", "--control", "eagc", "--clock", "realtime", "--speed", "1",
+                   "--duration", "10", "--out", str(tmp_path), "--quiet")
+    wall = time.monotonic() - t0
+    assert res.returncode == 0, res.stderr
+    assert wall >= 10.0  # paced by the wall clock
+    s = json.loads((tmp_path / "summary.json").read_text())
+    df = np.array(list(s["freq_dev_final_hz"].values()))
+    assert s["samples"] >= 450
+    # primary control alone would sit near -194 mHz; E-AGC has pulled it close to 0 by 10 s
+    assert np.all(np.abs(df) < 10e-3)
+
+
+class _Lines:
+    """Collect a child's stderr lines with their arrival time, in a thread."""
+
+    def __init__(self, proc):
+        self.lines: list[tuple[float, str]] = []
+        self._t = threading.Thread(target=self._read, args=(proc.stderr,), daemon=True)
+        self._t.start()
+
+    def _read(self, stream):
+        for line in stream:
+            self.lines.append((time.time(), line.rstrip()))
+
+    def wait_for(self, pattern: str, timeout: float) -> re.Match:
+        deadline = time.time() + timeout
+        while time.time() < deadline:
+            for _, line in list(self.lines):
+                m = re.search(pattern, line)
+                if m:
+                    return m
+            time.sleep(0.02)
+        raise AssertionError(f"no line matching {pattern!r}; got:\n" +
+                             "\n".join(line for _, line in self.lines))
+
+
+def test_killed_generator_agent_is_seen_within_100_ms(tmp_path):
+    proc = subprocess.Popen([*EAGC, "run", "five_bus", "--clock", "realtime", "--duration", "60",
+                             "--out", str(tmp_path)], stderr=subprocess.PIPE, text=True)
+    try:
+        out = _Lines(proc)
+        pid = int(out.wait_for(r"started gen/G1 \(pid (\d+)\)", 60).group(1))
+        out.wait_for(r"run five_bus eagc realtime:\s+[1-9]", 60)  # running
+        t_kill = time.time()
+        os.kill(pid, signal.SIGKILL)
+        area = float(out.wait_for(r"area/1: lost gen/G1 at ([\d.]+)", 10).group(1))
+        launcher = float(out.wait_for(r"eagc run: lost gen/G1 at ([\d.]+)", 10).group(1))
+        assert area - t_kill < 0.1
+        assert launcher - t_kill < 0.1
+        out.wait_for(r"process gen/G1 died \(exit code -9\)", 10)
+        assert proc.wait(30) == 1
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert "Traceback" not in "\n".join(line for _, line in out.lines)
+
+
+def test_concurrent_runs_on_one_router_stay_apart(tmp_path):
+    endpoint = free_tcp_endpoint()
+    router = open_router(endpoint)
+    try:
+        procs = {rid: subprocess.Popen(
+            [*EAGC, "run", "five_bus", "--control", ctl, "--duration", "5", "--connect", endpoint,
+             "--run-id", rid, "--out", str(tmp_path / rid), "--quiet"],
+            stderr=subprocess.PIPE, text=True) for rid, ctl in (("left", "eagc"), ("right", "agc"))}
+        for p in procs.values():
+            _, err = p.communicate(timeout=240)
+            assert p.returncode == 0, err
+    finally:
+        router.close()
+    case = load_case("five_bus")
+    for rid, ctl in (("left", "eagc"), ("right", "agc")):
+        msgs = recorded(tmp_path / rid / "run.mcap")
+        assert msgs and all(k.startswith(f"eagc/{rid}/") for k, _ in msgs)
+        dist = trajectories(case, msgs)
+        mono = simulate(case, ctl, 5.0).traj
+        assert np.max(np.abs(dist["omega"] - mono["omega"])) <= 1e-9
+
+
+def test_processes_started_by_hand(tmp_path):
+    endpoint = free_tcp_endpoint()
+    router = open_router(endpoint)
+    common = ["five_bus", "--control", "eagc", "--duration", "4", "--run-id", "byhand",
+              "--connect", endpoint]
+    case = load_case("five_bus")
+    cmds = [["record", *common, "-o", str(tmp_path / "run.mcap")], ["coordinator", *common]]
+    cmds += [["agent", "area", str(a), *common] for a in case.areas.ids]
+    cmds += [["agent", "gen", str(g), *common] for g in case.gens.ids]
+    cmds += [["plant", *common]]
+    try:
+        procs = [subprocess.Popen([*EAGC, *c], stderr=subprocess.PIPE, text=True) for c in cmds]
+        for p in procs:
+            _, err = p.communicate(timeout=240)
+            assert p.returncode == 0, err
+    finally:
+        router.close()
+    dist = trajectories(case, recorded(tmp_path / "run.mcap"))
+    assert np.max(np.abs(dist["omega"] - simulate(case, "eagc", 4.0).traj["omega"])) <= 1e-9
+
+
+def test_sigint_stops_every_process_cleanly(tmp_path):
+    proc = subprocess.Popen([*EAGC, "run", "five_bus", "--clock", "realtime", "--duration", "60",
+                             "--out", str(tmp_path)], stderr=subprocess.PIPE, text=True)
+    out = _Lines(proc)
+    pids = [int(m) for m in re.findall(r"pid (\d+)", "\n".join(
+        out.wait_for(r"started plant \(pid (\d+)\)", 60) and [line for _, line in out.lines]))]
+    out.wait_for(r"run five_bus eagc realtime:\s+[1-9]", 60)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(20) == 130
+    time.sleep(0.2)
+    text = "\n".join(line for _, line in out.lines)
+    assert "Traceback" not in text and "interrupted" in text
+    assert len(pids) == 9
+    for pid in pids:  # no child left behind
+        assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text()
+    msgs = recorded(tmp_path / "run.mcap")  # the recorder finished a readable file
+    assert len(msgs) > 100
