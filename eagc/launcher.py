@@ -86,6 +86,9 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
     except KeyboardInterrupt:
         status = 130
         print("eagc run: interrupted, stopping every process", file=sys.stderr, flush=True)
+    except RuntimeError as exc:  # a process that never came up
+        status = 1
+        print(f"eagc run: {exc}", file=sys.stderr, flush=True)
     finally:
         _stop_all(children)
         if router is not None:

@@ -86,3 +86,12 @@ def test_json_schema_lists_every_value_field():
         sch = json_schema(kind)
         assert sch["properties"]["val"]["required"] == list(spec.fields)
         assert sch["properties"]["kind"] == {"const": kind}
+
+
+def test_protocol_page_tables_are_generated_from_the_schema():
+    from pathlib import Path
+
+    from wire.docs import render
+
+    page = (Path(__file__).parents[1] / "docs" / "protocol.md").read_text()
+    assert render(page) == page, "regenerate: python -m wire.docs"
