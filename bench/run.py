@@ -26,7 +26,6 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from eagc.simulate import simulate
-from plant_sim.model import jacobian, rhs
 from plant_sim.simulator import PlantSimulator
 from topology import load_case
 
@@ -48,16 +47,10 @@ def scipy_radau(case_name: str, duration: float) -> float:
     """Wall time of solve_ivp(Radau, rtol 1e-6) on the plant, primary control, same events."""
     case = load_case(case_name)
     sim = PlantSimulator(case)
-    p, dist = sim.plant, sim.dist
+    dist = sim.dist
     u = np.zeros(case.gens.n)
 
-    def f(t, x):
-        tt = np.array([t])
-        return rhs(p, x, u, dist.load_scale(tt)[:, 0], dist.res_scale(tt)[:, 0])
-
-    def jac(t, x):
-        tt = np.array([t])
-        return jacobian(p, x, dist.load_scale(tt)[:, 0], dist.res_scale(tt)[:, 0])
+    f, jac = sim.ode_functions(u)
 
     t0 = time.perf_counter()
     x, t_prev = sim.x0, 0.0

@@ -38,6 +38,21 @@ class PlantSimulator:
         tm = np.array([t + 1e-12])
         return jacobian(self.plant, x, self.dist.load_scale(tm)[:, 0], self.dist.res_scale(tm)[:, 0])
 
+    def ode_functions(self, u: np.ndarray):
+        """``f(t, x)`` and ``jac(t, x)`` of the plant with inputs u held, for a general ODE solver
+        (scipy's solve_ivp): the same model and disturbances as ``advance``."""
+        u = np.asarray(u, float).copy()
+
+        def f(t: float, x: np.ndarray) -> np.ndarray:
+            tt = np.array([t])
+            return rhs(self.plant, x, u, self.dist.load_scale(tt)[:, 0], self.dist.res_scale(tt)[:, 0])
+
+        def jac(t: float, x: np.ndarray):
+            tt = np.array([t])
+            return jacobian(self.plant, x, self.dist.load_scale(tt)[:, 0], self.dist.res_scale(tt)[:, 0])
+
+        return f, jac
+
     def load_scale_now(self) -> np.ndarray:
         return self.dist.load_scale(np.array([self.t + 1e-12]))[:, 0]
 

@@ -75,7 +75,7 @@ def test_fixed_step_matches_radau_reference():
     case = load_case("five_bus")
     period, T = case.control["component_period_s"], 20.0
     sim = PlantSimulator(case)
-    p, dist = sim.plant, sim.dist
+    p = sim.plant
     u = np.zeros(case.gens.n)
     n = round(T / period)
     ours = np.empty((n, case.gens.n))
@@ -83,13 +83,7 @@ def test_fixed_step_matches_radau_reference():
         sim.advance(u, period)
         ours[k] = sim.x[p.lay.omega]
 
-    def f(t, x):
-        tt = np.array([t])
-        return rhs(p, x, u, dist.load_scale(tt)[:, 0], dist.res_scale(tt)[:, 0])
-
-    def jac(t, x):
-        tt = np.array([t])
-        return jacobian(p, x, dist.load_scale(tt)[:, 0], dist.res_scale(tt)[:, 0])
+    f, jac = sim.ode_functions(u)
 
     te = period * np.arange(1, n + 1)
     t_step = case.scenario.events[0].t
