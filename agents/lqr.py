@@ -11,7 +11,6 @@ proportional to 1/R_i: the cheaper a unit, the larger its share.
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import solve_continuous_are
 
 
 def integrator_lqr_gain(q: float, r_weights: np.ndarray) -> np.ndarray:
@@ -19,6 +18,8 @@ def integrator_lqr_gain(q: float, r_weights: np.ndarray) -> np.ndarray:
 
     Solved with scipy.linalg.solve_continuous_are; the closed loop is dz/dt = -sum(K) z.
     """
+    from scipy.linalg import solve_continuous_are  # here: generator agents never need scipy
+
     r_weights = np.asarray(r_weights, float)
     if q <= 0 or np.any(r_weights <= 0):
         raise ValueError(f"LQR weights must be positive (Q={q}, R={r_weights.tolist()})")

@@ -14,8 +14,6 @@ import numpy as np
 
 from agents.area import AgcParams, AreaParams, area_params
 from agents.component import ComponentParams
-from plant_sim.measure import area_measurements
-from plant_sim.model import Plant
 from topology.case import Case
 
 CONTROL_MODES = ("primary", "agc", "eagc")
@@ -74,16 +72,32 @@ def natural_bias(case: Case) -> np.ndarray:
     return np.bincount(g.area, weights=g.K_t / g.r + g.D, minlength=case.n_areas)
 
 
-def build_agent_params(case: Case, plant: Plant, x0: np.ndarray) -> AgentParams:
-    ctl, eg, ag = case.control, case.control["eagc"], case.control["agc"]
+def periods_of(case: Case) -> Periods:
+    """The layer periods of the case's [control] table in base ticks."""
+    ctl = case.control
     tick = float(ctl["component_period_s"])
-    periods = Periods(tick, round(ctl["area_period_s"] / tick), round(ctl["system_period_s"] / tick),
-                      round(ctl["agc_period_s"] / tick))
-    g = case.gens
-    comp = ComponentParams(p_ref=plant.p_ref.copy(), K_t=g.K_t, r=g.r, period=tick,
+    return Periods(tick, round(ctl["area_period_s"] / tick), round(ctl["system_period_s"] / tick),
+                   round(ctl["agc_period_s"] / tick))
+
+
+def component_params(case: Case, p_ref: np.ndarray) -> ComponentParams:
+    """What every generator agent knows of its own unit (all generators, as arrays)."""
+    ctl, eg, g = case.control, case.control["eagc"], case.gens
+    return ComponentParams(p_ref=np.asarray(p_ref, float).copy(), K_t=g.K_t, r=g.r,
+                           period=float(ctl["component_period_s"]),
                            washout=float(eg["washout_s"]), gain=float(eg["component_gain"]),
                            u_max=float(ctl["u_max"]))
-    schedule = area_measurements(plant, x0).tie_export
+
+
+def build_agent_params(case: Case, p_ref: np.ndarray, schedule: np.ndarray) -> AgentParams:
+    """Parameters of every agent from the case and the operating point: P_m^ref of each
+    generator and the scheduled net export of each area (pu, from the power flow)."""
+    ag = case.control["agc"]
+    periods = periods_of(case)
+    tick = periods.tick
+    g = case.gens
+    schedule = np.asarray(schedule, float)
+    comp = component_params(case, p_ref)
     beta = natural_bias(case)
     gens_of = [case.area_gens(a) for a in range(case.n_areas)]
     areas = [area_params(periods.area * tick, float(schedule[a]), float(case.areas.Q_area[a]),

@@ -16,9 +16,9 @@ import numpy as np
 
 from agents.area import AgcState, AreaState, agc_step, area_step
 from agents.component import ComponentParams, component_step, initial_component_state
-from agents.params import build_agent_params
-from plant_sim.model import build_plant
+from agents.params import build_agent_params, component_params, periods_of
 from topology import load_case
+from topology.case import Case
 from wire.mailbox import Mailbox
 from wire.process import Outbox
 from wire.protocol import Keys, Message, MessageError, decode
@@ -26,10 +26,19 @@ from wire.runconf import RunConfig
 from wire.transport import Node
 
 
+def operating_point_of(conf: RunConfig, case: Case) -> tuple[np.ndarray, np.ndarray]:
+    """The operating point the launcher passed, or (started by hand) the power flow's."""
+    if conf.p_ref is not None and conf.tie_schedule is not None:
+        return np.array(conf.p_ref), np.array(conf.tie_schedule)
+    from plant_sim.measure import operating_point
+    from plant_sim.model import build_plant
+
+    return operating_point(*build_plant(case))
+
+
 def _setup(conf: RunConfig):
     case = load_case(conf.case, conf.scenario)
-    plant, x0 = build_plant(case)
-    prm = build_agent_params(case, plant, x0)
+    prm = build_agent_params(case, *operating_point_of(conf, case))
     n_ticks = prm.periods.n_ticks(conf.duration or case.scenario.duration_s)
     return case, prm, n_ticks
 
@@ -49,16 +58,18 @@ def _next_trigger(box: Mailbox, key: str, after: int, last: int, plant_eos: str
 
 
 def gen_main(conf: RunConfig, gen_id: str) -> int:
-    case, prm, n_ticks = _setup(conf)
+    case = load_case(conf.case, conf.scenario)
     ids = [str(g) for g in case.gens.ids]
     if gen_id not in ids:
         raise SystemExit(f"gen/{gen_id}: no such generator in {case.name} ({', '.join(ids)})")
     i = ids.index(gen_id)
     area_id = str(case.areas.ids[case.gens.area[i]])
-    c = prm.component
+    c = component_params(case, operating_point_of(conf, case)[0])
     own = ComponentParams(c.p_ref[i:i + 1], c.K_t[i:i + 1], c.r[i:i + 1], c.period, c.washout,
                           c.gain, c.u_max)
-    per, tick = prm.periods, prm.periods.tick
+    per = periods_of(case)
+    tick = per.tick
+    n_ticks = per.n_ticks(conf.duration or case.scenario.duration_s)
     local = conf.control == "eagc"
     with Node(conf.endpoint, conf.run_id, f"gen/{gen_id}") as node:
         out = Outbox(node, conf)

@@ -12,9 +12,8 @@ import time
 
 import numpy as np
 
-from agents.params import build_agent_params
+from agents.params import periods_of
 from coordinator.system import system_params, system_step
-from plant_sim.model import build_plant
 from topology import load_case
 from wire.mailbox import Mailbox
 from wire.process import Outbox
@@ -24,8 +23,7 @@ from wire.transport import Node
 
 def main(conf: RunConfig) -> int:
     case = load_case(conf.case, conf.scenario)
-    plant, x0 = build_plant(case)
-    per = build_agent_params(case, plant, x0).periods
+    per = periods_of(case)
     sp = system_params(per.system * per.tick, float(case.control["eagc"]["Q_system"]),
                        case.areas.R_system)
     n_ticks = per.n_ticks(conf.duration or case.scenario.duration_s)

@@ -7,8 +7,7 @@ import importlib
 import sys
 
 from eagc.errors import UsageError
-from plant_sim.integrate import ConvergenceError
-from plant_sim.powerflow import PowerFlowError
+from plant_sim.errors import ConvergenceError, PowerFlowError
 from topology.errors import TopologyError
 
 VERBS = {

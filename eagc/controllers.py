@@ -8,6 +8,7 @@ import numpy as np
 
 from agents.params import CONTROL_MODES, AgentParams, build_agent_params
 from coordinator.system import SystemParams, system_params
+from plant_sim.measure import operating_point
 from plant_sim.model import Plant
 from topology.case import Case
 
@@ -21,7 +22,7 @@ class ControllerSet(AgentParams):
 
 def build_controllers(case: Case, plant: Plant, x0: np.ndarray) -> ControllerSet:
     """Every layer's parameters, as the monolithic loop and the processes derive them."""
-    agents = build_agent_params(case, plant, x0)
+    agents = build_agent_params(case, plant.p_ref, operating_point(plant, x0)[1])
     system = system_params(agents.periods.system * agents.periods.tick,
                            float(case.control["eagc"]["Q_system"]), case.areas.R_system)
     return ControllerSet(**vars(agents), system=system)

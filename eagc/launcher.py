@@ -77,8 +77,6 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
                 children[name] = Child(name, p)
                 if not quiet:
                     print(f"eagc run: started {name} (pid {p.pid})", file=sys.stderr, flush=True)
-                if name == "recorder":
-                    _await_alive(lq, "recorder", children)
             if not quiet:
                 print(f"eagc run: {len(children)} processes, run id {conf.run_id}, "
                       f"endpoint {conf.endpoint}", file=sys.stderr, flush=True)
@@ -86,9 +84,6 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
     except KeyboardInterrupt:
         status = 130
         print("eagc run: interrupted, stopping every process", file=sys.stderr, flush=True)
-    except RuntimeError as exc:  # a process that never came up
-        status = 1
-        print(f"eagc run: {exc}", file=sys.stderr, flush=True)
     finally:
         _stop_all(children)
         if router is not None:
@@ -105,21 +100,6 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
     elif status != 130:
         print(f"eagc run: failed; the recording so far is in {mcap_path}", file=sys.stderr)
     return status
-
-
-def _await_alive(lq: queue.Queue, name: str, children: dict[str, Child],
-                 timeout_s: float = 60.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            who, up, _ = lq.get(timeout=0.2)
-        except queue.Empty:
-            if children[name].proc.exitcode is not None:
-                raise RuntimeError(f"{name} exited with code {children[name].proc.exitcode}") from None
-            continue
-        if who == name and up:
-            return
-    raise RuntimeError(f"{name} did not come alive within {timeout_s:g} s")
 
 
 def _monitor(children: dict[str, Child], lq: queue.Queue, gq: queue.Queue, eq: queue.Queue,
@@ -221,11 +201,21 @@ def summarize_recording(case: Case, mcap_path: Path, control: str, duration: flo
 
 
 def default_config(case: str, control: str, clock: str, speed: float, duration: float | None,
-                   scenario: str | None, run_id: str | None, connect: str | None) -> RunConfig:
-    name = load_case(case, scenario).name
-    return RunConfig(case=case, control=control, run_id=run_id or new_run_id(name, control),
+                   scenario: str | None, run_id: str | None, connect: str | None,
+                   solve_operating_point: bool = True) -> RunConfig:
+    """The run's configuration; validates the case. With ``solve_operating_point`` the power
+    flow is solved once here and its operating point handed to every agent."""
+    loaded = load_case(case, scenario)
+    p_ref = schedule = None
+    if solve_operating_point:
+        from plant_sim.measure import operating_point
+        from plant_sim.model import build_plant
+
+        p, s = operating_point(*build_plant(loaded))
+        p_ref, schedule = tuple(float(v) for v in p), tuple(float(v) for v in s)
+    return RunConfig(case=case, control=control, run_id=run_id or new_run_id(loaded.name, control),
                      endpoint=connect or free_tcp_endpoint(), clock=clock, speed=speed,
-                     duration=duration, scenario=scenario)
+                     duration=duration, scenario=scenario, p_ref=p_ref, tie_schedule=schedule)
 
 
 __all__ = ["default_config", "launch", "process_names", "summarize_recording"]

@@ -15,6 +15,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from plant_sim.errors import ConvergenceError
+
 _S6 = np.sqrt(6.0)
 RADAU_C = np.array([(4 - _S6) / 10, (4 + _S6) / 10, 1.0])
 RADAU_A = np.array([
@@ -25,10 +27,6 @@ RADAU_A = np.array([
 
 Rhs = Callable[[float, np.ndarray, np.ndarray], np.ndarray]  # f(t, X (n,3), t_stages) -> (n,3)
 Jac = Callable[[float, np.ndarray], sp.spmatrix]
-
-
-class ConvergenceError(RuntimeError):
-    """Newton did not converge even with a fresh Jacobian and step halving."""
 
 
 class RadauStepper:

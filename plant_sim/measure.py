@@ -72,3 +72,8 @@ def res_powers(p: Plant, x: np.ndarray) -> np.ndarray:
     v = x[lay.v_d] + 1j * x[lay.v_q]
     i = x[lay.ires_d] + 1j * x[lay.ires_q]
     return (v[p.res_bus] * np.conj(i)).real
+
+
+def operating_point(p: Plant, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(P_m^ref per generator, scheduled net export per area), pu, at the initial state x0."""
+    return p.p_ref.copy(), area_measurements(p, x0).tie_export

@@ -14,11 +14,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from plant_sim.errors import PowerFlowError
 from topology.case import Case
-
-
-class PowerFlowError(RuntimeError):
-    """The power flow did not converge."""
 
 
 @dataclass(frozen=True)

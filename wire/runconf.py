@@ -18,6 +18,10 @@ class RunConfig:
     duration: float | None = None  # simulated seconds (default: the scenario's)
     scenario: str | None = None
     wait_timeout_s: float = 30.0  # lock-step: longest wait for a due message
+    # the operating point from the launcher's power flow (P_m^ref per generator, scheduled
+    # export per area, pu); a process started without it solves the power flow itself
+    p_ref: tuple[float, ...] | None = None
+    tie_schedule: tuple[float, ...] | None = None
 
 
 def process_names(gen_ids: list, area_ids: list) -> list[str]:

@@ -20,7 +20,7 @@ def plant(args: argparse.Namespace) -> int:
     from plant_sim.process import main
 
     check_run_arguments(args)
-    run_process("plant", main, config_from_args(args), not args.no_recorder)
+    run_process("plant", main, config_from_args(args, solve_operating_point=False), not args.no_recorder)
     return 0
 
 
@@ -35,7 +35,7 @@ def agent(args: argparse.Namespace) -> int:
 
     check_run_arguments(args)
     fn = gen_main if args.layer == "gen" else area_main
-    run_process(f"{args.layer}/{args.id}", fn, config_from_args(args), args.id)
+    run_process(f"{args.layer}/{args.id}", fn, config_from_args(args, solve_operating_point=False), args.id)
     return 0
 
 
@@ -47,7 +47,7 @@ def coordinator(args: argparse.Namespace) -> int:
     from coordinator.process import main
 
     check_run_arguments(args)
-    run_process("coordinator", main, config_from_args(args))
+    run_process("coordinator", main, config_from_args(args, solve_operating_point=False))
     return 0
 
 
@@ -60,5 +60,5 @@ def record(args: argparse.Namespace) -> int:
     from recordings.recorder import main
 
     check_run_arguments(args)
-    run_process("recorder", main, config_from_args(args), str(args.output))
+    run_process("recorder", main, config_from_args(args, solve_operating_point=False), str(args.output))
     return 0

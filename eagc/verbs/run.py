@@ -56,9 +56,9 @@ def check_run_arguments(args: argparse.Namespace) -> None:
         raise UsageError(f"--connect must look like tcp/HOST:PORT (got {args.connect!r})")
 
 
-def config_from_args(args: argparse.Namespace):
+def config_from_args(args: argparse.Namespace, solve_operating_point: bool = True):
     return default_config(args.case, args.control, args.clock, args.speed, args.duration,
-                          args.scenario, args.run_id, args.connect)
+                          args.scenario, args.run_id, args.connect, solve_operating_point)
 
 
 def main(args: argparse.Namespace) -> int:
