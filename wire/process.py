@@ -11,8 +11,9 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from wire.mailbox import WaitTimeoutError
-from wire.protocol import Keys, Message
+from wire.mailbox import Mailbox, WaitTimeoutError
+from wire.outputs import Numberer, Out
+from wire.protocol import Keys
 from wire.runconf import RunConfig
 from wire.transport import Node
 
@@ -60,20 +61,36 @@ def wait_for_peers(node: Node, names: list[str], timeout_s: float = 60.0) -> Non
 
 
 class Outbox:
-    """Publishes a process's messages with a sequence number per key."""
+    """Numbers (per key) and publishes a process's messages; ends with its eos counts."""
 
     def __init__(self, node: Node, conf: RunConfig):
         self.node = node
         self.keys = Keys(conf.run_id)
-        self._seq: dict[str, int] = {}
+        self.numbers = Numberer(node.process)
 
-    def send(self, key: str, kind: str, tick: int, t: float, ttl: float,
-             val: dict[str, float]) -> None:
-        seq = self._seq.get(key, 0)
-        self._seq[key] = seq + 1
-        self.node.put(key, Message(kind, self.node.process, seq, tick, t, ttl, val))
+    def send(self, out: Out) -> None:
+        self.node.put(out.key, self.numbers.message(out))
 
     def end_of_stream(self) -> None:
-        """Tell the recorder how many data messages this process published."""
-        count = float(self.node.sent)
-        self.send(self.keys.eos(self.node.process), "eos", 0, 0.0, 1.0, {"messages": count})
+        """Tell the recorder how many data messages this process published, per key."""
+        key = self.keys.eos(self.node.process)
+        self.node.put(key, self.numbers.end_of_stream(key))
+
+
+def run_lockstep(logic, box: Mailbox, outbox: Outbox, n_ticks: int) -> None:
+    """Drive a logic object through ticks 0..n_ticks, taking exactly the messages it needs."""
+    for k in range(n_ticks + 1):
+        need = logic.needs(k)
+        if need is None:
+            continue
+        msgs = {key: box.take(key, tick) for key, tick in need}
+        for out in logic.step(k, msgs):
+            outbox.send(out)
+
+
+def subscribe_inputs(node: Node, keys: list[str], timeout_s: float) -> Mailbox:
+    """One queue for all of a process's inputs, and its mailbox."""
+    q: queue.Queue = queue.Queue()
+    for key in keys:
+        node.subscribe(key, q)
+    return Mailbox(q, timeout_s)

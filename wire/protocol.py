@@ -99,11 +99,13 @@ class Message:
 
 def encode(msg: Message) -> bytes:
     """msgpack bytes of a message (fields in a fixed order, floats as float64)."""
-    spec = KINDS[msg.kind]
+    fields = list(KINDS[msg.kind].fields)
+    if msg.kind == "eos":
+        fields += sorted(f for f in msg.val if f.startswith("n:"))
     return msgpack.packb({
         "v": SCHEMA_VERSION, "kind": msg.kind, "from": msg.sender, "seq": int(msg.seq),
         "tick": int(msg.tick), "t": float(msg.t), "ttl": float(msg.ttl),
-        "val": {f: float(msg.val[f]) for f in spec.fields},
+        "val": {f: float(msg.val[f]) for f in fields},
     }, use_bin_type=True)
 
 
@@ -141,6 +143,12 @@ def decode(data: bytes) -> Message:
             and obj["ttl"] > 0):
         raise MessageError("t must be finite >= 0 and ttl finite > 0")
     val = obj["val"]
+    if obj["kind"] == "eos":  # the total, plus "n:<key>" per-key counts
+        extra = set(val) - set(spec.fields)
+        bad = [f for f in extra if not (isinstance(f, str) and f.startswith("n:"))]
+        if bad or "messages" not in val:
+            raise MessageError("eos: values are 'messages' and 'n:<key>' counts")
+        spec = Kind(spec.layer, {**spec.fields, **{f: "count" for f in sorted(extra)}}, spec.info)
     if set(val) != set(spec.fields):
         missing = sorted(set(spec.fields) - set(val))
         raise MessageError(f"{obj['kind']}: missing value '{missing[0]}'" if missing
@@ -168,7 +176,8 @@ def json_schema(kind: str) -> dict[str, Any]:
             "t": {"type": "number", "minimum": 0}, "ttl": {"type": "number", "exclusiveMinimum": 0},
             "val": {"type": "object", "additionalProperties": False, "required": list(spec.fields),
                     "properties": {f: {"type": "number", "description": u}
-                                   for f, u in spec.fields.items()}},
+                                   for f, u in spec.fields.items()},
+                    **({"patternProperties": {"^n:": {"type": "number"}}} if kind == "eos" else {})},
         },
     }
 

@@ -1,0 +1,45 @@
+"""What a process's logic returns for one tick: the messages to send, before numbering.
+
+The live shell numbers and publishes them (``wire.process.Outbox``); ``eagc verify`` numbers
+them the same way and compares the bytes with a recording; ``eagc simulate`` writes them
+to its own recording. One numbering rule for all three: ``Numberer``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from wire.protocol import Message
+
+
+@dataclass(frozen=True)
+class Out:
+    key: str
+    kind: str
+    tick: int
+    t: float
+    ttl: float
+    val: dict[str, float]
+
+
+class Numberer:
+    """Sequence numbers per key (0, 1, 2, ...) and the count of data messages."""
+
+    def __init__(self, sender: str):
+        self.sender = sender
+        self.seq: dict[str, int] = {}
+        self.sent = 0
+
+    def message(self, out: Out) -> Message:
+        seq = self.seq.get(out.key, 0)
+        self.seq[out.key] = seq + 1
+        if out.kind != "eos":
+            self.sent += 1
+        return Message(out.kind, self.sender, seq, out.tick, out.t, out.ttl, out.val)
+
+    def end_of_stream(self, key: str) -> Message:
+        """The eos message: total and per-key counts of the data messages published (keys
+        without their ``eagc/<run-id>/`` prefix, so the bytes do not depend on the run id)."""
+        val = {"messages": float(self.sent)}
+        val.update({f"n:{k.split('/', 2)[2]}": float(n) for k, n in sorted(self.seq.items())})
+        return self.message(Out(key, "eos", 0, 0.0, 1.0, val))
