@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from eagc.errors import UsageError
 from plant_sim.errors import ConvergenceError, PowerFlowError
+from recordings.mcapio import RecordingError
 from topology.errors import TopologyError
 
 VERBS = {
@@ -22,6 +24,16 @@ PROCESS_VERBS = {
     "agent": ("a generator or area agent of a run", "add_agent_arguments", "agent"),
     "coordinator": ("the coordinator of a run", "add_coordinator_arguments", "coordinator"),
     "record": ("a recorder of a run", "add_record_arguments", "record"),
+}
+# verbs on a recording, in verbs.recording
+RECORDING_VERBS = {
+    "info": "channels, counts, time range and metadata of a recording",
+    "report": "the metrics of a recorded run (--json: the summary.json keys)",
+    "plot": "figure of a recorded run",
+    "export": "CSV per channel, or a JSON-encoded MCAP copy",
+    "verify": "re-execute processes from their recorded inputs and compare outputs",
+    "replay": "republish a recording onto Zenoh with its original timing",
+    "recover": "a valid file from an MCAP whose writer was killed",
 }
 
 
@@ -45,6 +57,12 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_, description=proc.__doc__)
         getattr(proc, adder)(p)
         p.set_defaults(_main=getattr(proc, fn))
+    rec = importlib.import_module("eagc.verbs.recording")
+    for name, help_ in RECORDING_VERBS.items():
+        fn = getattr(rec, name)
+        p = sub.add_parser(name, help=help_, description=fn.__doc__)
+        getattr(rec, f"add_{name}_arguments")(p)
+        p.set_defaults(_main=fn)
     return parser
 
 
@@ -52,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args._main(args))
-    except (TopologyError, UsageError) as exc:
+    except (TopologyError, UsageError, RecordingError) as exc:
         print(f"eagc {args.verb}: error: {exc}", file=sys.stderr)
         return 2
     except (PowerFlowError, ConvergenceError) as exc:
@@ -61,6 +79,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"eagc {args.verb}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into e.g. head
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
 
 
 if __name__ == "__main__":

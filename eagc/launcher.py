@@ -23,10 +23,9 @@ from pathlib import Path
 
 from agents.process import area_main, gen_main
 from coordinator.process import main as coordinator_main
-from eagc.metrics import summarize
 from plant_sim.process import main as plant_main
 from recordings.recorder import main as recorder_main
-from recordings.trajectory import read_messages, trajectories
+from recordings.report import load_run, run_summary
 from topology import load_case
 from topology.case import Case
 from wire.process import run_process
@@ -89,7 +88,7 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
         if router is not None:
             router.close()
     if status == 0:
-        summary = summarize_recording(case, mcap_path, conf.control, duration)
+        summary = run_summary(load_run(mcap_path, case))
         summary["wall_s"] = round(time.monotonic() - t_start, 3)
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         if not quiet:
@@ -191,15 +190,6 @@ def _stop_all(children: dict[str, Child], grace_s: float = 5.0) -> None:
             c.proc.join()
 
 
-def summarize_recording(case: Case, mcap_path: Path, control: str, duration: float) -> dict:
-    """summary.json of a run, computed from its recording alone."""
-    traj = trajectories(case, ((k, d) for k, d, _, _ in read_messages(mcap_path)))
-    return summarize(traj, case=case.name, control=control, duration_s=duration,
-                     f_base_hz=case.f_base_hz, s_base_mva=case.s_base_mva,
-                     gen_ids=case.gens.ids, area_ids=case.areas.ids, cost_weights=case.gens.R,
-                     tie_schedule=traj["tie_export"][0])
-
-
 def default_config(case: str, control: str, clock: str, speed: float, duration: float | None,
                    scenario: str | None, run_id: str | None, connect: str | None,
                    solve_operating_point: bool = True) -> RunConfig:
@@ -218,4 +208,4 @@ def default_config(case: str, control: str, clock: str, speed: float, duration: 
                      duration=duration, scenario=scenario, p_ref=p_ref, tie_schedule=schedule)
 
 
-__all__ = ["default_config", "launch", "process_names", "summarize_recording"]
+__all__ = ["default_config", "launch", "process_names"]

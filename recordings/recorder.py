@@ -17,15 +17,11 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from mcap.writer import CompressionType, Writer
-
+from recordings.mcapio import McapSink
 from topology import load_case
-from wire.protocol import KINDS, Keys, Message, MessageError, decode, json_schema, peek
+from wire.protocol import KINDS, Keys, Message, MessageError, decode, peek
 from wire.runconf import RunConfig, process_names
 from wire.transport import Node
-
-PROFILE = "eagc"
-CHUNK_SIZE = 256 * 1024
 
 
 def package_version() -> str:
@@ -46,35 +42,21 @@ def git_commit() -> str:
         return "unknown"
 
 
-class McapSink:
-    """MCAP writer with a channel per key and a schema per kind."""
-
-    def __init__(self, path: Path):
-        self._fh = open(path, "wb")
-        self.w = Writer(self._fh, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
-        self.w.start(profile=PROFILE, library=f"eagc {package_version()}")
-        self._schemas = {k: self.w.register_schema(f"eagc.{k}", "jsonschema",
-                                                   json.dumps(json_schema(k)).encode())
-                         for k in KINDS}
-        self._channels: dict[str, int] = {}
-        self.count: Counter[str] = Counter()
-
-    def channel(self, key: str) -> int:
-        ch = self._channels.get(key)
-        if ch is None:
-            kind = key.split("/")[4] if key.count("/") >= 4 else ""
-            ch = self.w.register_channel(key, "msgpack", self._schemas.get(kind, 0),
-                                         {"kind": kind})
-            self._channels[key] = ch
-        return ch
-
-    def write(self, key: str, data: bytes, recv_ns: int, sent_ns: int, seq: int) -> None:
-        self.w.add_message(self.channel(key), recv_ns, data, sent_ns or recv_ns, seq)
-        self.count[key] += 1
-
-    def close(self) -> None:
-        self.w.finish()
-        self._fh.close()
+def describe(sink: McapSink, case, scenario: str | None, impairments: dict | None = None) -> None:
+    """Make the file self-contained: topology, controller parameters, scenario, files attached."""
+    sink.metadata("control", {k: json.dumps(v) for k, v in case.control.items()})
+    sink.metadata("scenario", {"toml": json.dumps(case.raw.get("scenario", {}))})
+    sink.metadata("topology", {"case": case.name, "buses": str(len(case.buses.ids)),
+                               "generators": json.dumps([str(g) for g in case.gens.ids]),
+                               "areas": json.dumps([str(a) for a in case.areas.ids]),
+                               "s_base_mva": str(case.s_base_mva), "f_base_hz": str(case.f_base_hz)})
+    sink.metadata("impairments", {"config": json.dumps(impairments or {}), "seed": "none"})
+    now = time.time_ns()
+    src = Path(case.source)
+    if src.is_file():
+        sink.attach(src.name, src.read_bytes(), now)
+    if scenario:
+        sink.attach(Path(scenario).name, Path(scenario).read_bytes(), now)
 
 
 def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
@@ -82,21 +64,14 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
     case = load_case(conf.case, conf.scenario)
     names = expected or process_names([str(g) for g in case.gens.ids],
                                       [str(a) for a in case.areas.ids])
-    sink = McapSink(Path(out_path))
-    sink.w.add_metadata("run", {
+    sink = McapSink(Path(out_path), library=f"eagc {package_version()}")
+    sink.metadata("run", {
         "run_id": conf.run_id, "case": case.name, "control": conf.control, "clock": conf.clock,
         "speed": str(conf.speed), "duration_s": str(conf.duration or case.scenario.duration_s),
-        "eagc_version": package_version(), "git_commit": git_commit()})
-    sink.w.add_metadata("control", {k: json.dumps(v) for k, v in case.control.items()})
-    sink.w.add_metadata("scenario", {"toml": json.dumps(case.raw.get("scenario", {}))})
-    src = Path(case.source)
-    if src.is_file():
-        now = time.time_ns()
-        sink.w.add_attachment(now, now, src.name, "application/toml", src.read_bytes())
-    if conf.scenario:
-        now = time.time_ns()
-        sink.w.add_attachment(now, now, Path(conf.scenario).name, "application/toml",
-                              Path(conf.scenario).read_bytes())
+        "eagc_version": package_version(), "git_commit": git_commit(),
+        "case_file": Path(case.source).name,
+        "scenario_file": Path(conf.scenario).name if conf.scenario else ""})
+    describe(sink, case, conf.scenario)
     received_from: Counter[str] = Counter()
     announced: dict[str, int] = {}
     rejected: Counter[str] = Counter()
@@ -140,7 +115,7 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
     except KeyboardInterrupt:
         pass
     finally:
-        sink.w.add_metadata("counts", {
+        sink.metadata("counts", {
             "received": json.dumps(dict(received_from)), "announced": json.dumps(announced),
             "rejected": json.dumps(dict(rejected))})
         sink.close()

@@ -55,6 +55,8 @@ KINDS: dict[str, Kind] = {
     "grid": Kind("plant", {"load_p": "pu total load", "res_p": "pu total RES",
                            "energy_residual": "pu"},
                  "whole-plant monitoring values, plant -> recorder and launcher"),
+    "clock": Kind("replay", {"t_sim": "s, simulated time of the replayed tick"},
+                  "simulated clock published by eagc replay --clock (like ROS /clock)"),
     "eos": Kind("any", {"messages": "count of data messages this sender published"},
                 "end of stream: the sender has published everything"),
 }
@@ -215,6 +217,9 @@ class Keys:
     def eos(self, process: str) -> str:
         layer, _, ident = process.partition("/")
         return key(self.run, layer, ident or layer, "eos")
+
+    def clock(self) -> str:
+        return key(self.run, "replay", "clock", "clock")
 
     def all(self) -> str:
         return run_prefix(self.run)

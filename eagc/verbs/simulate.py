@@ -1,4 +1,9 @@
-"""``eagc simulate CASE --control primary|agc|eagc --duration S --out DIR``: the monolithic loop."""
+"""``eagc simulate CASE --control primary|agc|eagc --duration S --out DIR``: the monolithic loop.
+
+Every layer's logic runs in this one process with messages handed over in memory, on the
+channel layout of the distributed runtime. Writes DIR/run.mcap, DIR/summary.json (computed
+from the recording, as ``eagc report`` does), DIR/trajectories.npz and DIR/frequency.png.
+"""
 
 from __future__ import annotations
 
@@ -8,10 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.params import CONTROL_MODES
+from eagc.controllers import CONTROL_MODES
 from eagc.errors import UsageError
-from eagc.outputs import prepare_out_dir, summary_of
-from eagc.simulate import simulate, stderr_progress
+from eagc.outputs import prepare_out_dir
 from topology import load_case
 
 
@@ -28,23 +32,30 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from eagc.inprocess import record_in_process
+    from eagc.simulate import stderr_progress
+    from recordings.report import load_run, run_summary
+
     if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration must be a positive number of seconds (got {args.duration})")
     case = load_case(args.case, args.scenario)
     out = prepare_out_dir(args.out or Path("runs") / f"{case.name}_{args.control}", args.overwrite)
     progress = None if args.quiet else stderr_progress(f"simulate {case.name} {args.control}")
-    res = simulate(case, args.control, args.duration, progress)
-    summary = summary_of(res)
-    np.savez_compressed(out / "trajectories.npz", **res.traj)
+    wall = record_in_process(case, args.control, out / "run.mcap", args.duration,
+                             scenario=args.scenario, progress=progress)
+    run = load_run(out / "run.mcap", case)
+    summary = run_summary(run)
+    summary["wall_s"] = round(wall, 3)
+    np.savez_compressed(out / "trajectories.npz", **run.traj)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if not args.no_plot:
         from eagc.figures import plot_run
 
-        plot_run(res.traj, out / "frequency.png", title=f"{case.name} — {args.control}",
+        plot_run(run.traj, out / "frequency.png", title=f"{case.name} — {args.control}",
                  f_base_hz=case.f_base_hz, s_base_mva=case.s_base_mva,
                  gen_ids=case.gens.ids, area_ids=case.areas.ids)
     if not args.quiet:
         worst = max(abs(v) for v in summary["freq_dev_final_hz"].values()) * 1e3
-        print(f"{case.name} {args.control}: {res.duration_s:g} s simulated in {res.wall_s:.2f} s wall; "
-              f"max |df| at the end {worst:.3f} mHz; wrote {out}/summary.json")
+        print(f"{case.name} {args.control}: {run.duration_s:g} s simulated in {wall:.2f} s wall; "
+              f"max |df| at the end {worst:.3f} mHz; wrote {out}/summary.json and run.mcap")
     return 0

@@ -1,0 +1,88 @@
+"""Every process's logic in one process, messages handed over in memory, recorded to MCAP.
+
+This is what ``eagc simulate`` records: the same logic objects, numbering and payload bytes
+as the distributed lock-step run, on the same channel layout, so one analysis path
+(``eagc report``, ``plot``, ``export``, ``verify``) serves both.
+Order within a tick: plant measurements, generator agents, area agents, coordinator, then
+the plant takes every u(k) and integrates — one order the lock-step semantics allow.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from agents.logic import AreaLogic, GenLogic
+from agents.params import build_agent_params, component_params, periods_of
+from coordinator.logic import CoordinatorLogic
+from coordinator.system import system_params
+from plant_sim.logic import PlantLogic
+from plant_sim.measure import operating_point
+from recordings.mcapio import McapSink
+from recordings.recorder import describe, git_commit, package_version
+from topology.case import Case
+from wire.outputs import Numberer, Out
+from wire.protocol import Keys, Message, encode
+
+
+def record_in_process(case: Case, control: str, path: Path, duration: float | None = None,
+                      run_id: str = "simulate", scenario: str | None = None,
+                      progress: Callable[[float, float], None] | None = None) -> float:
+    """Run the case with every layer's logic in this process; write ``path``. Returns wall s."""
+    wall0 = time.perf_counter()
+    duration = float(duration if duration is not None else case.scenario.duration_s)
+    keys = Keys(run_id)
+    plant = PlantLogic(case, keys)
+    p_ref, schedule = operating_point(plant.sim.plant, plant.sim.x)
+    prm = build_agent_params(case, p_ref, schedule)
+    per = periods_of(case)
+    comp = component_params(case, p_ref)
+    gens = {f"gen/{g}": GenLogic(case, comp, per, control, keys, str(g)) for g in case.gens.ids}
+    areas = {f"area/{a}": AreaLogic(case, prm, control, keys, str(a)) for a in case.areas.ids}
+    sp = system_params(per.system * per.tick, float(case.control["eagc"]["Q_system"]),
+                       case.areas.R_system)
+    coord = CoordinatorLogic(case, sp, per, control, keys)
+    numbers = {name: Numberer(name) for name in ["plant", *gens, *areas, "coordinator"]}
+    inbox: dict[tuple[str, int], Message] = {}
+    sink = McapSink(path, library=f"eagc {package_version()}")
+    sink.metadata("run", {"run_id": run_id, "case": case.name, "control": control,
+                          "clock": "in-process", "speed": "", "duration_s": str(duration),
+                          "eagc_version": package_version(), "git_commit": git_commit(),
+                          "case_file": Path(case.source).name,
+                          "scenario_file": Path(scenario).name if scenario else ""})
+    describe(sink, case, scenario)
+
+    def emit(sender: str, outs: list[Out]) -> None:
+        for out in outs:
+            msg = numbers[sender].message(out)
+            now = time.time_ns()
+            sink.write(out.key, encode(msg), now, now, msg.seq)
+            inbox[(out.key, msg.tick)] = msg
+
+    def run(sender: str, logic, k: int) -> None:
+        need = logic.needs(k)
+        if need is not None:
+            emit(sender, logic.step(k, {key: inbox.pop((key, t)) for key, t in need}))
+
+    n_ticks = per.n_ticks(duration)
+    try:
+        for k in range(n_ticks + 1):
+            emit("plant", plant.measure(k))
+            for name, logic in (*gens.items(), *areas.items(), ("coordinator", coord)):
+                run(name, logic, k)
+            plant.apply({key: inbox.pop((key, t)) for key, t in plant.needs(k)})
+            for key in [key for key in inbox if key[1] <= k - 2 * per.system]:
+                del inbox[key]  # measurements nobody consumes at this tick
+            if k < n_ticks:
+                plant.advance()
+            if progress:
+                progress(k * per.tick, duration)
+        for name, num in numbers.items():
+            key = keys.eos(name)
+            msg = num.end_of_stream(key)
+            now = time.time_ns()
+            sink.write(key, encode(msg), now, now, msg.seq)
+    finally:
+        sink.close()
+    return time.perf_counter() - wall0

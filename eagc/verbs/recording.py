@@ -1,0 +1,211 @@
+"""Verbs on a recording: ``info``, ``recover``, ``report``, ``plot``, ``export``, ``verify``,
+``replay``. Each reads only the file (and, for replay, a Zenoh endpoint)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from eagc.errors import UsageError
+
+
+def add_info_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", type=Path, help="an MCAP recording")
+    p.add_argument("--json", action="store_true")
+
+
+def info(args: argparse.Namespace) -> int:
+    """Channels, message counts, time range, metadata and attachments (like ``mcap info``)."""
+    from recordings.mcapio import open_recording
+
+    rec = open_recording(args.file)
+    span = (rec.end_ns - rec.start_ns) / 1e9
+    channels = sorted(((c.topic, c.metadata.get("kind", ""), c.message_encoding,
+                        rec.schemas[c.schema_id].name if c.schema_id in rec.schemas else "",
+                        rec.counts.get(cid, 0)) for cid, c in rec.channels.items()))
+    if args.json:
+        print(json.dumps({
+            "file": str(rec.path), "profile": rec.profile, "library": rec.library,
+            "messages": rec.message_count, "start_ns": rec.start_ns, "end_ns": rec.end_ns,
+            "channels": [{"topic": t, "kind": k, "encoding": e, "schema": s, "messages": n}
+                         for t, k, e, s, n in channels],
+            "metadata": rec.metadata,
+            "attachments": {n: len(d) for n, d in rec.attachments.items()}}, indent=1))
+        return 0
+    print(f"file:        {rec.path} ({rec.path.stat().st_size / 1e6:.2f} MB)")
+    print(f"library:     {rec.library}, profile {rec.profile}")
+    print(f"messages:    {rec.message_count} on {len(channels)} channels")
+    print(f"duration:    {span:.3f} s (log time)")
+    width = max((len(t) for t, *_ in channels), default=10)
+    print("channels:")
+    for t, k, e, s, n in channels:
+        print(f"  {t:<{width}}  {n:7d} msgs  {k:5s} {e} [{s}]")
+    for name, meta in rec.metadata.items():
+        print(f"metadata {name}:")
+        for key, val in meta.items():
+            shown = val if len(val) <= 100 else val[:97] + "..."
+            print(f"  {key}: {shown}")
+    for name, data in rec.attachments.items():
+        print(f"attachment: {name} ({len(data)} bytes)")
+    return 0
+
+
+def add_recover_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", type=Path, help="an MCAP file whose writer did not finish it")
+    p.add_argument("-o", "--output", type=Path, default=None,
+                   help="where to write the recovered file (default FILE.recovered.mcap)")
+
+
+def recover(args: argparse.Namespace) -> int:
+    """Write a valid copy holding every complete chunk of an unfinished file."""
+    from recordings.mcapio import open_recording
+    from recordings.mcapio import recover as do_recover
+
+    out = args.output or args.file.with_suffix(".recovered.mcap")
+    if out.exists():
+        raise UsageError(f"{out}: exists; choose another --output")
+    counts = do_recover(args.file, out)
+    rec = open_recording(out)
+    print(f"recovered {counts['messages']} messages on {counts['channels']} channels "
+          f"({counts['metadata']} metadata, {counts['attachments']} attachments) into {out}; "
+          f"{'the damaged tail was dropped' if counts['damaged'] else 'no damage found'}; "
+          f"{rec.message_count} messages readable")
+    return 0
+
+
+def add_report_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", type=Path)
+    p.add_argument("--json", action="store_true", help="the summary.json keys")
+
+
+def report(args: argparse.Namespace) -> int:
+    """The run's metrics, computed from the recording alone."""
+    from recordings.report import load_run, run_summary
+
+    run = load_run(args.file)
+    s = run_summary(run)
+    if args.json:
+        print(json.dumps(s, indent=2))
+        return 0
+    print(f"{s['case']} / {s['control']} / {s['duration_s']:g} s "
+          f"({run.rec.metadata.get('run', {}).get('clock', '')})")
+    print(f"{'generator':>10} {'df end (mHz)':>13} {'df peak (mHz)':>14} {'osc RMS (mHz)':>14} "
+          f"{'share':>7} {'z_c (pu s)':>11}")
+    for g in s["freq_dev_final_hz"]:
+        print(f"{g:>10} {1e3 * s['freq_dev_final_hz'][g]:13.4f} {1e3 * s['freq_dev_peak_hz'][g]:14.2f} "
+              f"{s['osc_rms_mhz'][g]:14.5f} {s['gen_share'][g]:7.4f} {s['z']['component'][g]:11.5f}")
+    print(f"{'area':>10} {'ACE end (MW)':>13} {'tie dev (MW)':>14} {'z_r (pu s)':>14}")
+    for a in s["ace_final_mw"]:
+        print(f"{a:>10} {s['ace_final_mw'][a]:13.5f} {s['tie_dev_final_mw'][a]:14.5f} "
+              f"{s['z']['area'][a]:14.5f}")
+    m = s["messages"]
+    state = "complete" if m["complete"] else f"{m['lost']} lost"
+    print(f"z_s = {s['z']['system']:.5f} pu s; control cost {s['control_cost']:.5f} pu^2 s; "
+          f"messages recorded {m['recorded']} of {m['sent']} sent ({state})")
+    return 0
+
+
+def add_plot_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", type=Path)
+    p.add_argument("-o", "--output", type=Path, required=True, help="PNG to write")
+
+
+def plot(args: argparse.Namespace) -> int:
+    """Frequencies, tie-line deviations, interaction variables and controls (Figs. 2-3 style)."""
+    from eagc.figures import plot_run
+    from recordings.report import load_run
+
+    run = load_run(args.file)
+    case = run.case
+    plot_run(run.traj, args.output, title=f"{case.name} — {run.control}",
+             f_base_hz=case.f_base_hz, s_base_mva=case.s_base_mva, gen_ids=case.gens.ids,
+             area_ids=case.areas.ids)
+    print(f"wrote {args.output}")
+    return 0
+
+
+def add_export_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", type=Path)
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--csv", type=Path, metavar="DIR", help="one CSV per channel into DIR")
+    g.add_argument("--json-mcap", type=Path, metavar="OUT", help="a JSON-encoded MCAP copy")
+
+
+def export(args: argparse.Namespace) -> int:
+    from recordings.export import export_csv, export_json_mcap
+    from recordings.mcapio import open_recording
+
+    open_recording(args.file)  # a clear error for a bad file before anything is written
+    if args.csv:
+        counts = export_csv(args.file, args.csv)
+        print(f"wrote {len(counts)} CSV files ({sum(counts.values())} rows) into {args.csv}")
+    else:
+        n = export_json_mcap(args.file, args.json_mcap)
+        print(f"wrote {n} JSON messages into {args.json_mcap}")
+    return 0
+
+
+def add_verify_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", type=Path)
+    p.add_argument("--process", action="append", default=None,
+                   help="plant, gen/ID, area/ID or coordinator (repeatable; default: all)")
+    p.add_argument("--report", action="store_true", help="show the first differing message")
+
+
+def verify(args: argparse.Namespace) -> int:
+    """Re-execute processes from their recorded inputs; exit 1 if an output differs."""
+    from recordings.report import load_run
+    from recordings.verify import processes_of
+    from recordings.verify import verify as do_verify
+
+    names = args.process or processes_of(load_run(args.file))
+    bad = 0
+    for name in names:
+        res = do_verify(args.file, name)
+        status = "identical" if res.ok else "DIFFERS"
+        print(f"{name}: {status} ({res.compared} messages compared)")
+        if not res.ok:
+            bad += 1
+            if args.report:
+                print(f"  first difference: {res.first_difference}")
+    return 1 if bad else 0
+
+
+def add_replay_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", type=Path)
+    p.add_argument("--connect", required=True, metavar="tcp/HOST:PORT", help="Zenoh router")
+    p.add_argument("--rate", type=float, default=1.0, help="playback rate (2 = twice as fast)")
+    p.add_argument("--loop", action="store_true")
+    p.add_argument("--start-offset", type=float, default=0.0, help="s after the first message")
+    p.add_argument("--duration", type=float, default=None, help="s of the recording to play")
+    p.add_argument("--topics", nargs="+", default=[], help="key patterns to play (fnmatch)")
+    p.add_argument("--exclude-topics", nargs="+", default=[], help="key patterns to skip")
+    p.add_argument("--run-id", default=None, help="republish under this run id")
+    p.add_argument("--clock", action="store_true", help="publish the simulated clock")
+
+
+def replay(args: argparse.Namespace) -> int:
+    """Republish onto Zenoh with the original timing; space pauses, s steps, q quits."""
+    from recordings.replay import Controls, ReplayOptions, keyboard
+    from recordings.replay import replay as do_replay
+    from wire.protocol import check_id
+
+    if not (math.isfinite(args.rate) and args.rate > 0):
+        raise UsageError(f"--rate must be a positive number (got {args.rate})")
+    if args.start_offset < 0 or (args.duration is not None and not args.duration > 0):
+        raise UsageError("--start-offset must be >= 0 and --duration > 0")
+    if args.run_id is not None:
+        try:
+            check_id("--run-id", args.run_id)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+    opts = ReplayOptions(args.rate, args.loop, args.start_offset, args.duration, args.topics,
+                         args.exclude_topics, args.run_id, args.clock)
+    controls = Controls()
+    keyboard(controls)
+    n = do_replay(args.file, args.connect, opts, controls)
+    print(f"replayed {n} messages", file=sys.stderr)
+    return 0

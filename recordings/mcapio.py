@@ -1,0 +1,214 @@
+"""MCAP files of a run: writing (one channel per key, a schema per kind), reading with clear
+errors, the self-description (metadata, attached case), and recovery of a file whose writer
+was killed.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Attachment, Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from wire.protocol import KINDS, json_schema
+
+PROFILE = "eagc"
+CHUNK_SIZE = 256 * 1024
+MAGIC = b"\x89MCAP0\r\n"
+
+
+class RecordingError(ValueError):
+    """A file that is not a usable recording; the message says what is wrong with it."""
+
+
+class McapSink:
+    """MCAP writer with a channel per key and a JSON-Schema schema per message kind."""
+
+    def __init__(self, path: Path, library: str = "eagc"):
+        self._fh = open(path, "wb")
+        self.w = Writer(self._fh, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
+        self.w.start(profile=PROFILE, library=library)
+        self._schemas = {k: self.w.register_schema(f"eagc.{k}", "jsonschema",
+                                                   json.dumps(json_schema(k)).encode())
+                         for k in KINDS}
+        self._channels: dict[str, int] = {}
+        self.count: Counter[str] = Counter()
+
+    def channel(self, key: str) -> int:
+        ch = self._channels.get(key)
+        if ch is None:
+            kind = key.split("/")[4] if key.count("/") >= 4 else ""
+            ch = self.w.register_channel(key, "msgpack", self._schemas.get(kind, 0),
+                                         {"kind": kind})
+            self._channels[key] = ch
+        return ch
+
+    def write(self, key: str, data: bytes, recv_ns: int, sent_ns: int, seq: int) -> None:
+        self.w.add_message(self.channel(key), recv_ns, data, sent_ns or recv_ns, seq)
+        self.count[key] += 1
+
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        self.w.add_metadata(name, data)
+
+    def attach(self, name: str, data: bytes, when_ns: int, media_type: str = "application/toml"):
+        self.w.add_attachment(when_ns, when_ns, name, media_type, data)
+
+    def close(self) -> None:
+        self.w.finish()
+        self._fh.close()
+
+
+def _check_file(path: Path) -> None:
+    if not path.is_file():
+        raise RecordingError(f"{path}: no such file")
+    size = path.stat().st_size
+    if size == 0:
+        raise RecordingError(f"{path}: empty file, not an MCAP recording")
+    with open(path, "rb") as fh:
+        head = fh.read(len(MAGIC))
+    if head != MAGIC:
+        raise RecordingError(f"{path}: not an MCAP file (bad magic bytes)")
+
+
+@dataclass
+class Recording:
+    """What the seeking reader finds in a finished MCAP file."""
+
+    path: Path
+    channels: dict[int, Channel]
+    schemas: dict[int, Schema]
+    counts: dict[int, int]
+    start_ns: int
+    end_ns: int
+    metadata: dict[str, dict[str, str]]
+    attachments: dict[str, bytes]
+    profile: str
+    library: str
+
+    @property
+    def message_count(self) -> int:
+        return sum(self.counts.values())
+
+
+def open_recording(path: Path) -> Recording:
+    """Read the summary of a finished recording (one-line RecordingError otherwise)."""
+    path = Path(path)
+    _check_file(path)
+    try:
+        with open(path, "rb") as fh:
+            reader = make_reader(fh)
+            header = reader.get_header()
+            summary = reader.get_summary()
+            if summary is None or summary.statistics is None:
+                raise RecordingError(f"{path}: no summary section (unfinished file? try "
+                                     "'eagc recover')")
+            stats = summary.statistics
+            meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            atts = {a.name: a.data for a in reader.iter_attachments()}
+            return Recording(path, dict(summary.channels), dict(summary.schemas),
+                             dict(stats.channel_message_counts), stats.message_start_time,
+                             stats.message_end_time, meta, atts, header.profile, header.library)
+    except RecordingError:
+        raise
+    except (McapError, EOFError, ValueError, OSError, struct_error()) as exc:
+        raise RecordingError(f"{path}: truncated or corrupt MCAP ({type(exc).__name__}: {exc}); "
+                             "try 'eagc recover'") from None
+
+
+def struct_error() -> type[Exception]:
+    import struct
+
+    return struct.error
+
+
+def iter_messages(path: Path) -> Iterator[tuple[str, bytes, int, int, int]]:
+    """(key, payload, log_time, publish_time, sequence) of every message, in log-time order."""
+    path = Path(path)
+    _check_file(path)
+    try:
+        with open(path, "rb") as fh:
+            reader = make_reader(fh)
+            for _, channel, message in reader.iter_messages(log_time_order=True):
+                yield (channel.topic, message.data, message.log_time, message.publish_time,
+                       message.sequence)
+    except (McapError, EOFError, ValueError, OSError, struct_error()) as exc:
+        raise RecordingError(f"{path}: truncated or corrupt MCAP ({type(exc).__name__}: {exc}); "
+                             "try 'eagc recover'") from None
+
+
+def recover(src: Path, dst: Path) -> dict[str, int]:
+    """Copy every record the streaming reader can read from ``src`` into a finished ``dst``.
+
+    An MCAP whose writer was killed has no summary and may end inside a chunk; the
+    non-seeking reader yields the complete chunks before the damage. Returns counts.
+    """
+    src, dst = Path(src), Path(dst)
+    _check_file(src)
+    if src.resolve() == dst.resolve():
+        raise RecordingError(f"{dst}: the recovered copy must be a new file")
+    channels: dict[int, Channel] = {}
+    schemas: dict[int, Schema] = {}
+    out = {"messages": 0, "channels": 0, "metadata": 0, "attachments": 0, "damaged": 0}
+    with open(src, "rb") as fh:
+        sink_fh = open(dst, "wb")
+        w = Writer(sink_fh, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
+        w.start(profile=PROFILE, library="eagc recover")
+        ids: dict[int, int] = {}
+        sids: dict[int, int] = {}
+        try:
+            for rec in StreamReader(fh, skip_magic=False, emit_chunks=False).records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                    sids[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                    ids[rec.id] = w.register_channel(rec.topic, rec.message_encoding,
+                                                     sids.get(rec.schema_id, 0), dict(rec.metadata))
+                    out["channels"] += 1
+                elif isinstance(rec, Message) and rec.channel_id in ids:
+                    w.add_message(ids[rec.channel_id], rec.log_time, rec.data, rec.publish_time,
+                                  rec.sequence)
+                    out["messages"] += 1
+                elif isinstance(rec, Metadata):
+                    w.add_metadata(rec.name, dict(rec.metadata))
+                    out["metadata"] += 1
+                elif isinstance(rec, Attachment):
+                    w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type,
+                                     rec.data)
+                    out["attachments"] += 1
+        except Exception:  # the damaged tail: everything before it is kept
+            out["damaged"] = 1
+        w.finish()
+        sink_fh.close()
+    return out
+
+
+def case_from_recording(rec: Recording) -> Any:
+    """The case the run used, from the file alone (attached TOML, scenario as recorded)."""
+    from topology.load import build_case
+
+    run = rec.metadata.get("run", {})
+    name = run.get("case_file")
+    data = rec.attachments.get(name) if name else None
+    if data is None:
+        tomls = [n for n in rec.attachments if n.endswith(".toml") and n != run.get("scenario_file")]
+        if not tomls:
+            raise RecordingError(f"{rec.path}: the case file is not attached")
+        data = rec.attachments[tomls[0]]
+    raw = tomllib.loads(data.decode())
+    if "scenario" in rec.metadata:
+        raw["scenario"] = json.loads(rec.metadata["scenario"]["toml"])
+    if "control" in rec.metadata:
+        raw.setdefault("control", {})
+        for k, v in rec.metadata["control"].items():
+            raw["control"][k] = json.loads(v)
+    return build_case(raw, source=str(rec.path.with_suffix(".toml")))

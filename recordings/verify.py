@@ -1,0 +1,129 @@
+"""Re-execution: feed one process's recorded inputs to a fresh instance of its logic and compare
+what it would send with what it did send, byte for byte (exact for lock-step recordings)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from agents.logic import AreaLogic, GenLogic
+from agents.params import build_agent_params, component_params, periods_of
+from coordinator.logic import CoordinatorLogic
+from coordinator.system import system_params
+from plant_sim.logic import PlantLogic
+from plant_sim.measure import operating_point
+from plant_sim.model import build_plant
+from recordings.mcapio import RecordingError
+from recordings.report import LoadedRun, load_run
+from wire.outputs import Numberer, Out
+from wire.protocol import Keys, Message, MessageError, decode, encode
+
+
+@dataclass
+class VerifyResult:
+    process: str
+    compared: int
+    first_difference: str | None
+
+    @property
+    def ok(self) -> bool:
+        return self.first_difference is None
+
+
+def processes_of(run: LoadedRun) -> list[str]:
+    case = run.case
+    return (["plant"] + [f"gen/{g}" for g in case.gens.ids] + [f"area/{a}" for a in case.areas.ids]
+            + ["coordinator"])
+
+
+def _logic(run: LoadedRun, process: str, keys: Keys):
+    case, control = run.case, run.control
+    if process == "plant":
+        return PlantLogic(case, keys)
+    p_ref, schedule = operating_point(*build_plant(case))
+    per = periods_of(case)
+    layer, _, ident = process.partition("/")
+    if layer == "gen":
+        return GenLogic(case, component_params(case, p_ref), per, control, keys, ident)
+    if layer == "area":
+        return AreaLogic(case, build_agent_params(case, p_ref, schedule), control, keys, ident)
+    if process == "coordinator":
+        sp = system_params(per.system * per.tick, float(case.control["eagc"]["Q_system"]),
+                           case.areas.R_system)
+        return CoordinatorLogic(case, sp, per, control, keys)
+    raise RecordingError(f"unknown process {process!r} (expected one of "
+                         f"{', '.join(processes_of(run))})")
+
+
+def verify(path: Path, process: str) -> VerifyResult:
+    run = load_run(path)
+    if process not in processes_of(run):
+        raise RecordingError(f"unknown process {process!r} (expected one of "
+                             f"{', '.join(processes_of(run))})")
+    run_id = run.rec.metadata.get("run", {}).get("run_id", "")
+    keys = Keys(run_id)
+    logic = _logic(run, process, keys)
+    inputs: dict[tuple[str, int], Message] = {}
+    sent: dict[str, list[bytes]] = {}
+    input_keys = set(logic.inputs())
+    for key, data, *_ in run.messages:
+        try:
+            msg = decode(data)
+        except MessageError:
+            continue
+        if key in input_keys:
+            inputs[(key, msg.tick)] = msg
+        if msg.sender == process and msg.kind != "eos":
+            sent.setdefault(key, []).append((msg.seq, data))
+    recorded = {k: [d for _, d in sorted(v)] for k, v in sent.items()}
+    numbers = Numberer(process)
+    compared = 0
+    n_ticks = len(run.traj["t"]) - 1
+
+    def check(outs: list[Out]) -> str | None:
+        nonlocal compared
+        for out in outs:
+            msg = numbers.message(out)
+            mine = encode(msg)
+            theirs = recorded.get(out.key, [])
+            if msg.seq >= len(theirs):
+                return f"{out.key} tick {out.tick} seq {msg.seq}: would be sent, not in the recording"
+            if theirs[msg.seq] != mine:
+                return _describe(out.key, msg, decode(theirs[msg.seq]))
+            compared += 1
+        return None
+
+    for k in range(n_ticks + 1):
+        if isinstance(logic, PlantLogic):
+            if (diff := check(logic.measure(k))) is not None:
+                return VerifyResult(process, compared, diff)
+            need = logic.needs(k)
+        else:
+            need = logic.needs(k)
+            if need is None:
+                continue
+        missing = [(key, t) for key, t in need if (key, t) not in inputs]
+        if missing:
+            return VerifyResult(process, compared,
+                                f"input {missing[0][0]} for tick {missing[0][1]} is not recorded")
+        msgs = {key: inputs[(key, t)] for key, t in need}
+        if isinstance(logic, PlantLogic):
+            logic.apply(msgs)
+            if k < n_ticks:
+                logic.advance()
+        elif (diff := check(logic.step(k, msgs))) is not None:
+            return VerifyResult(process, compared, diff)
+    extra = [(k, len(v) - numbers.seq.get(k, 0)) for k, v in recorded.items()
+             if len(v) > numbers.seq.get(k, 0)]
+    if extra:
+        return VerifyResult(process, compared, f"{extra[0][0]}: {extra[0][1]} recorded message(s) "
+                            "the re-execution does not send")
+    return VerifyResult(process, compared, None)
+
+
+def _describe(key: str, mine: Message, theirs: Message) -> str:
+    fields = [f"{f}: recorded {theirs.val.get(f)!r}, re-executed {mine.val[f]!r}"
+              for f in mine.val if theirs.val.get(f) != mine.val[f]]
+    head = [f"{n}: recorded {getattr(theirs, n)!r}, re-executed {getattr(mine, n)!r}"
+            for n in ("kind", "sender", "seq", "tick", "t", "ttl") if getattr(theirs, n) != getattr(mine, n)]
+    return f"{key} tick {mine.tick} seq {mine.seq}: " + "; ".join(head + fields or ["bytes differ"])
