@@ -272,3 +272,28 @@ def test_plot_from_recording(tmp_path):
     res = eagc("plot", str(src), "-o", str(tmp_path / "fig.png"))
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "fig.png").stat().st_size > 20_000
+
+
+def test_replay_pause_and_step(tmp_path):
+    from recordings.replay import Controls
+
+    path = tmp_path / "syn.mcap"
+    _synthetic(path, n=30, span_s=0.3)
+    endpoint = free_tcp_endpoint()
+    router = open_router(endpoint)
+    controls = Controls()
+    controls.paused.set()
+    try:
+        def drive():
+            time.sleep(0.6)
+            for _ in range(3):  # three single steps while paused
+                controls.steps.release()
+                time.sleep(0.1)
+            time.sleep(0.3)
+            controls.quit.set()
+        import threading
+        threading.Thread(target=drive, daemon=True).start()
+        n = replay(path, endpoint, ReplayOptions(), controls)
+    finally:
+        router.close()
+    assert n == 3
