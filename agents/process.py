@@ -18,7 +18,7 @@ from agents.params import build_agent_params, component_params, periods_of
 from topology import load_case
 from topology.case import Case
 from wire.mailbox import Mailbox
-from wire.process import Outbox, run_lockstep, subscribe_inputs
+from wire.process import Outbox, serve
 from wire.protocol import Keys, Message, MessageError, decode
 from wire.runconf import RunConfig
 from wire.transport import Node
@@ -69,58 +69,51 @@ def make_area_logic(conf: RunConfig, keys: Keys, area_id: str) -> tuple[AreaLogi
 
 
 def gen_main(conf: RunConfig, gen_id: str) -> int:
-    with Node(conf.endpoint, conf.run_id, f"gen/{gen_id}") as node:
-        out = Outbox(node, conf)
-        logic, n_ticks = make_gen_logic(conf, out.keys, gen_id)
-        plant_eos = out.keys.eos("plant")
-        box = subscribe_inputs(node, [*logic.inputs(), plant_eos], conf.wait_timeout_s)
-        node.announce()
-        if conf.clock == "lockstep":
-            run_lockstep(logic, box, out, n_ticks)
-        else:
-            k = -1
-            while (meas := _next_trigger(box, logic.meas_key, k, n_ticks, plant_eos)) is not None:
-                k = meas.tick
-                msgs = {logic.meas_key: meas}
-                if (cmd := box.latest(logic.cmd_key)) is not None:
-                    msgs[logic.cmd_key] = cmd
-                box.forget_before(k)
-                for o in logic.step(k, msgs):
-                    out.send(o)
-        out.end_of_stream()
-    return 0
+    return serve(conf, f"gen/{gen_id}", lambda keys: make_gen_logic(conf, keys, gen_id),
+                 _gen_realtime)
+
+
+def _gen_realtime(logic: GenLogic, box: Mailbox, out: Outbox, n_ticks: int,
+                  plant_eos: str, conf: RunConfig) -> None:
+    k = -1
+    while (meas := _next_trigger(box, logic.meas_key, k, n_ticks, plant_eos)) is not None:
+        k = meas.tick
+        msgs = {logic.meas_key: meas}
+        if (cmd := box.latest(logic.cmd_key)) is not None:
+            msgs[logic.cmd_key] = cmd
+        box.forget_before(k)
+        for o in logic.step(k, msgs):
+            out.send(o)
 
 
 def area_main(conf: RunConfig, area_id: str) -> int:
-    with Node(conf.endpoint, conf.run_id, f"area/{area_id}") as node:
-        out = Outbox(node, conf)
-        logic, n_ticks = make_area_logic(conf, out.keys, area_id)
-        plant_eos = out.keys.eos("plant")
-        box = subscribe_inputs(node, [*logic.inputs(), plant_eos], conf.wait_timeout_s)
-        _watch_generators(node, area_id, logic.gens)
-        node.announce()
-        if conf.clock == "lockstep":
-            run_lockstep(logic, box, out, n_ticks)
-        else:
-            k = -1
-            while (tie := _next_trigger(box, logic.tie_key, k, n_ticks, plant_eos)) is not None:
-                k = tie.tick
-                if logic.needs(k) is None:
-                    continue
-                msgs = {key: m for key in logic.inputs() if (m := box.latest(key))}
-                msgs[logic.tie_key] = tie
-                box.forget_before(k)
-                for o in logic.step(k, msgs):
-                    out.send(o)
-        out.end_of_stream()
-    return 0
+    return serve(conf, f"area/{area_id}", lambda keys: make_area_logic(conf, keys, area_id),
+                 _area_realtime,
+                 watch=lambda node, logic: _watch_generators(node, area_id, logic.gens))
 
 
-def _watch_generators(node: Node, area_id: str, gens: list[str], grace_s: float = 0.05) -> None:
+def _area_realtime(logic: AreaLogic, box: Mailbox, out: Outbox, n_ticks: int,
+                   plant_eos: str, conf: RunConfig) -> None:
+    k = -1
+    while (tie := _next_trigger(box, logic.tie_key, k, n_ticks, plant_eos)) is not None:
+        k = tie.tick
+        if logic.needs(k) is None:
+            continue
+        msgs = {key: m for key in logic.inputs() if (m := box.latest(key))}
+        msgs[logic.tie_key] = tie
+        box.forget_before(k)
+        for o in logic.step(k, msgs):
+            out.send(o)
+
+
+def _watch_generators(node: Node, area_id: str, gens: list[str],
+                      grace_s: float = 0.05) -> threading.Event:
     """Report on stderr, with the wall time its token vanished, a generator agent that is lost
-    (its liveliness token gone without its end-of-stream message within ``grace_s``)."""
+    (its liveliness token gone without its end-of-stream message within ``grace_s``).
+    Returns an event to set once the area itself is done (later losses are the run ending)."""
     own = {f"gen/{g}" for g in gens}
     finished: set[str] = set()
+    done = threading.Event()
     keys = Keys(node.run_id)
 
     class _Eos:
@@ -137,9 +130,10 @@ def _watch_generators(node: Node, area_id: str, gens: list[str], grace_s: float 
                 threading.Timer(grace_s, _report, (who, t_ns)).start()
 
     def _report(who: str, t_ns: int) -> None:
-        if who not in finished:
+        if who not in finished and not done.is_set():
             print(f"area/{area_id}: lost {who} at {t_ns / 1e9:.6f}", file=sys.stderr, flush=True)
 
     for g in gens:
         node.subscribe(keys.eos(f"gen/{g}"), _Eos())  # type: ignore[arg-type]
     node.watch_liveliness(f"eagc/{node.run_id}/alive/gen/*", _Lost())  # type: ignore[arg-type]
+    return done

@@ -14,9 +14,8 @@ from coordinator.logic import CoordinatorLogic
 from coordinator.system import system_params
 from topology import load_case
 from wire.mailbox import Mailbox
-from wire.process import Outbox, run_lockstep, subscribe_inputs
+from wire.process import Outbox, serve
 from wire.runconf import RunConfig
-from wire.transport import Node
 
 
 def make_logic(conf: RunConfig, keys) -> tuple[CoordinatorLogic, int]:
@@ -29,24 +28,18 @@ def make_logic(conf: RunConfig, keys) -> tuple[CoordinatorLogic, int]:
 
 
 def main(conf: RunConfig) -> int:
-    with Node(conf.endpoint, conf.run_id, "coordinator") as node:
-        out = Outbox(node, conf)
-        logic, n_ticks = make_logic(conf, out.keys)
-        plant_eos = out.keys.eos("plant")
-        box = subscribe_inputs(node, [*logic.inputs(), plant_eos], conf.wait_timeout_s)
-        node.announce()
-        if conf.clock == "lockstep":
-            run_lockstep(logic, box, out, n_ticks)
-        else:
-            k = -1
-            while (k := _wait_new_system_tick(box, logic, k, n_ticks, plant_eos,
-                                              0.5 * logic.per.tick / conf.speed)) is not None:
-                msgs = {key: m for key in logic.zr_keys if (m := box.latest(key))}
-                box.forget_before(k)
-                for o in logic.step(k, msgs):
-                    out.send(o)
-        out.end_of_stream()
-    return 0
+    return serve(conf, "coordinator", lambda keys: make_logic(conf, keys), _realtime)
+
+
+def _realtime(logic: CoordinatorLogic, box: Mailbox, out: Outbox, n_ticks: int,
+              plant_eos: str, conf: RunConfig) -> None:
+    k = -1
+    grace = 0.5 * logic.per.tick / conf.speed
+    while (k := _wait_new_system_tick(box, logic, k, n_ticks, plant_eos, grace)) is not None:
+        msgs = {key: m for key in logic.zr_keys if (m := box.latest(key))}
+        box.forget_before(k)
+        for o in logic.step(k, msgs):
+            out.send(o)
 
 
 def _wait_new_system_tick(box: Mailbox, logic: CoordinatorLogic, after: int, n_ticks: int,

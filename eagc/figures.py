@@ -68,3 +68,51 @@ def plot_comparison(runs: dict[str, dict[str, np.ndarray]], path: Path, *, case)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_frequency(tr: dict[str, np.ndarray], path: Path, *, case, title: str) -> Path:
+    """One controller's generator frequencies, the paper's Fig. 2(a), 2(b) or 3."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for i, g in enumerate(case.gens.ids):
+        area = case.areas.ids[case.gens.area[i]]
+        ax.plot(tr["t"], 1.0 + (tr["omega"][:, i] - 1.0), lw=0.8, label=f"{g} (area {area})")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("frequency (pu)")
+    ax.ticklabel_format(axis="y", useOffset=False)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_modes(modes_by_control: dict, path: Path, *, case, max_hz: float = 5.0) -> Path:
+    """Damping ratio against frequency of the oscillatory modes under each controller."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    markers = {"primary": "o", "agc": "s", "eagc": "^"}
+    for ctl, m in modes_by_control.items():
+        sel = (m.eigenvalues.imag > 0) & (m.freq_hz >= 0.1) & (m.freq_hz <= max_hz)
+        ax.scatter(m.freq_hz[sel], 100 * m.damping[sel], marker=markers.get(ctl, "x"),
+                   label=ctl, alpha=0.8)
+    ax.set_xlabel("mode frequency (Hz)")
+    ax.set_ylabel("damping ratio (%)")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend()
+    ax.set_title(f"{case.name}: oscillatory modes of the linearised closed loop")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

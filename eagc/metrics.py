@@ -89,3 +89,44 @@ def summarize(traj: dict[str, np.ndarray], *, case: str, control: str, duration_
                                 * s_base_mva),
         "energy_residual_max_pu": float(np.max(np.abs(traj["energy_residual"]))),
     }
+
+
+EPSILON1_HZ = 0.018  # CPS1 bound epsilon_1 of the Eastern interconnection (NERC BAL-001)
+
+
+def cps1(ace_mw: np.ndarray, df_hz: np.ndarray, bias_mw_per_hz: np.ndarray, dt: float,
+         epsilon1_hz: float = EPSILON1_HZ) -> np.ndarray:
+    """CPS1-style score per area, %: (2 - CF) * 100, CF = mean_minutes[(ACE/(-10B)) dF] / eps1^2.
+
+    ``ace_mw`` (N, n_areas), ``df_hz`` (N,) the frequency deviation, ``bias_mw_per_hz`` = -10B
+    (> 0, MW/Hz). One-minute averages of the product as NERC does; a run shorter than a
+    minute is one (partial) minute. 100 % is the threshold, 200 % perfect.
+    """
+    prod = ace_mw / bias_mw_per_hz * df_hz[:, None]
+    per_min = max(1, round(60.0 / dt))
+    n = len(prod)
+    minutes = [prod[i:i + per_min].mean(axis=0) for i in range(0, n, per_min)]
+    cf = np.mean(minutes, axis=0) / epsilon1_hz**2
+    return (2.0 - cf) * 100.0
+
+
+def traffic(messages, duration_s: float) -> dict[str, dict[str, float]]:
+    """Messages and payload bytes per message kind over a run, and bytes per second."""
+    out: dict[str, dict[str, float]] = {}
+    for key, data, *_ in messages:
+        kind = key.split("/")[4] if key.count("/") >= 4 else "?"
+        d = out.setdefault(kind, {"messages": 0, "bytes": 0})
+        d["messages"] += 1
+        d["bytes"] += len(data)
+    for d in out.values():
+        d["bytes_per_s"] = d["bytes"] / duration_s
+    return out
+
+
+def case_summary(traj: dict[str, np.ndarray], case, control: str,
+                 duration_s: float) -> dict[str, Any]:
+    """``summarize`` with the bases, ids and cost weights of ``case`` (a topology.Case)."""
+    return summarize(traj, case=case.name, control=control, duration_s=duration_s,
+                     f_base_hz=case.f_base_hz, s_base_mva=case.s_base_mva,
+                     gen_ids=case.gens.ids, area_ids=case.areas.ids, cost_weights=case.gens.R,
+                     tie_schedule=traj["tie_export"][0])

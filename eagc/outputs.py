@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Any
 
 from eagc.errors import UsageError
-from eagc.metrics import summarize
+from eagc.metrics import case_summary
 from eagc.simulate import SimulationResult
 
 RUN_FILES = ("summary.json", "trajectories.npz", "frequency.png", "run.mcap")
@@ -28,10 +28,6 @@ def prepare_out_dir(out: Path, overwrite: bool) -> Path:
 
 
 def summary_of(res: SimulationResult) -> dict[str, Any]:
-    case = res.case
-    out = summarize(res.traj, case=case.name, control=res.control, duration_s=res.duration_s,
-                    f_base_hz=case.f_base_hz, s_base_mva=case.s_base_mva,
-                    gen_ids=case.gens.ids, area_ids=case.areas.ids, cost_weights=case.gens.R,
-                    tie_schedule=res.traj["tie_export"][0])
+    out = case_summary(res.traj, res.case, res.control, res.duration_s)
     out["wall_s"] = round(res.wall_s, 3)
     return out

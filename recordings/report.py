@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from eagc.metrics import summarize
+from eagc.metrics import case_summary
 from recordings.mcapio import Recording, case_from_recording, iter_messages, open_recording
 from recordings.trajectory import trajectories
 from topology.case import Case
@@ -68,10 +68,6 @@ def message_accounting(messages) -> dict[str, Any]:
 
 def run_summary(run: LoadedRun) -> dict[str, Any]:
     """summary.json of a recorded run (the keys of ``eagc simulate``)."""
-    case = run.case
-    out = summarize(run.traj, case=case.name, control=run.control, duration_s=run.duration_s,
-                    f_base_hz=case.f_base_hz, s_base_mva=case.s_base_mva,
-                    gen_ids=case.gens.ids, area_ids=case.areas.ids, cost_weights=case.gens.R,
-                    tie_schedule=run.traj["tie_export"][0])
+    out = case_summary(run.traj, run.case, run.control, run.duration_s)
     out["messages"] = message_accounting(run.messages)
     return out

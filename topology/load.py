@@ -56,6 +56,23 @@ def resolve_case_path(case: str) -> Path:
     )
 
 
+SCENARIOS_DIR = Path(__file__).parent / "scenarios"
+
+
+def resolve_scenario(scenario: str) -> str:
+    """A scenario TOML path, or the name of a shipped scenario (topology/scenarios/NAME.toml)."""
+    p = Path(scenario)
+    if p.suffix == ".toml":
+        if not p.is_file():
+            raise TopologyError(f"{scenario}: no such scenario file")
+        return str(p)
+    shipped = SCENARIOS_DIR / f"{scenario}.toml"
+    if shipped.is_file():
+        return str(shipped)
+    names = ", ".join(sorted(q.stem for q in SCENARIOS_DIR.glob("*.toml")))
+    raise TopologyError(f"unknown scenario '{scenario}': expected one of {names} or a .toml path")
+
+
 def load_case(case: str, scenario: str | None = None) -> Case:
     """Load a case by shipped name or path; ``scenario`` is an optional TOML overriding [scenario]."""
     path = resolve_case_path(case)

@@ -94,3 +94,27 @@ def subscribe_inputs(node: Node, keys: list[str], timeout_s: float) -> Mailbox:
     for key in keys:
         node.subscribe(key, q)
     return Mailbox(q, timeout_s)
+
+
+def serve(conf: RunConfig, process: str, build, realtime, watch=None) -> int:
+    """The shell of an agent or coordinator process around its logic.
+
+    ``build(keys) -> (logic, n_ticks)``; ``realtime(logic, box, out, n_ticks, plant_eos, conf)``
+    is the real-time loop; ``watch(node, logic)`` may start a watcher before the token is declared
+    and return an event set when the loop is done. Lock-step runs ``run_lockstep``.
+    """
+    with Node(conf.endpoint, conf.run_id, process) as node:
+        out = Outbox(node, conf)
+        logic, n_ticks = build(out.keys)
+        plant_eos = out.keys.eos("plant")
+        box = subscribe_inputs(node, [*logic.inputs(), plant_eos], conf.wait_timeout_s)
+        done = watch(node, logic) if watch else None
+        node.announce()
+        if conf.clock == "lockstep":
+            run_lockstep(logic, box, out, n_ticks)
+        else:
+            realtime(logic, box, out, n_ticks, plant_eos, conf)
+        if done is not None:
+            done.set()
+        out.end_of_stream()
+    return 0

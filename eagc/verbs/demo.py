@@ -1,8 +1,9 @@
 """``eagc demo``: the paper's comparison — primary only, conventional AGC and E-AGC on one plant.
 
-Runs the three controllers on the case's scenario (monolithic loop), writes each run's
-summary, trajectories and figure, a side-by-side frequency figure (the paper's Figs. 2(a),
-2(b) and 3) and a comparison table, and prints where they are.
+Each controller runs as the distributed system (separate processes over Zenoh, recorded to
+MCAP; ``--in-process`` runs the same logic in one process). Then figures (the paper's
+Figs. 2(a), 2(b), 3, a side-by-side comparison, the modes) and the comparison table, all
+from the recordings; it ends by printing where everything is.
 """
 
 from __future__ import annotations
@@ -13,57 +14,49 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.params import CONTROL_MODES
 from eagc.errors import UsageError
-from eagc.outputs import prepare_out_dir, summary_of
-from eagc.simulate import simulate, stderr_progress
+from eagc.outputs import prepare_out_dir
 from topology import load_case
+from topology.load import resolve_scenario
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--case", default="five_bus", help="shipped case name or .toml/.m path")
+    p.add_argument("--scenario", default=None,
+                   help="scenario TOML or shipped scenario name (e.g. five_bus_res_fluctuation)")
     p.add_argument("--duration", type=float, default=None, help="simulated seconds per run")
     p.add_argument("--out", type=Path, default=None, help="output directory (default runs/demo_CASE)")
+    p.add_argument("--in-process", action="store_true",
+                   help="run every layer in one process instead of separate processes")
     p.add_argument("--quiet", action="store_true")
 
 
-def comparison_table(summaries: dict[str, dict]) -> str:
-    """Markdown table of the headline metrics of each controller."""
-    head = ("| control | max abs df end (mHz) | peak abs df (mHz) | max osc RMS 0.5-5 Hz (mHz) "
-            "| max abs ACE end (MW) | max abs tie dev end (MW) | control cost (pu^2 s) |")
-    rows = [head, "|" + "---|" * 7]
-    for ctl, s in summaries.items():
-        def mx(key, scale=1.0, s=s):
-            return max(abs(v) for v in s[key].values()) * scale
-        rows.append(f"| {ctl} | {mx('freq_dev_final_hz', 1e3):.3f} | {mx('freq_dev_peak_hz', 1e3):.1f} "
-                    f"| {mx('osc_rms_mhz'):.4f} | {mx('ace_final_mw'):.4f} | "
-                    f"{mx('tie_dev_final_mw'):.4f} | {s['control_cost']:.4f} |")
-    return "\n".join(rows) + "\n"
-
-
 def main(args: argparse.Namespace) -> int:
+    from eagc.demo import markdown_table, run_demo
+    from eagc.figures import plot_comparison, plot_frequency, plot_modes
+    from eagc.modes import modes
+
     if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration must be a positive number of seconds (got {args.duration})")
-    case = load_case(args.case)
-    out = prepare_out_dir(args.out or Path("runs") / f"demo_{case.name}", overwrite=True)
-    from eagc.figures import plot_comparison, plot_run
-
-    results, summaries = {}, {}
-    for ctl in CONTROL_MODES:
-        progress = None if args.quiet else stderr_progress(f"demo {case.name} {ctl}")
-        res = simulate(case, ctl, args.duration, progress)
-        run_dir = prepare_out_dir(out / ctl, overwrite=True)
-        summaries[ctl] = summary_of(res)
-        (run_dir / "summary.json").write_text(json.dumps(summaries[ctl], indent=2) + "\n")
-        np.savez_compressed(run_dir / "trajectories.npz", **res.traj)
-        plot_run(res.traj, run_dir / "frequency.png", title=f"{case.name} — {ctl}",
-                 f_base_hz=case.f_base_hz, s_base_mva=case.s_base_mva,
-                 gen_ids=case.gens.ids, area_ids=case.areas.ids)
-        results[ctl] = res.traj
-    fig = plot_comparison(results, out / "comparison.png", case=case)
-    table = comparison_table(summaries)
-    (out / "comparison.md").write_text(f"# {case.name}: primary vs AGC vs E-AGC\n\n{table}")
+    scenario = resolve_scenario(args.scenario) if args.scenario else None
+    case = load_case(args.case, scenario)
+    tag = f"{case.name}" + (f"_{Path(scenario).stem}" if scenario else "")
+    out = prepare_out_dir(args.out or Path("runs") / f"demo_{tag}", overwrite=True)
+    runs = run_demo(case, args.case, out, args.duration, scenario, not args.in_process, args.quiet)
+    titles = {"primary": "Fig. 2(a): primary control only", "agc": "Fig. 2(b): conventional AGC",
+              "eagc": "Fig. 3: E-AGC"}
+    names = {"primary": "fig2a_primary.png", "agc": "fig2b_agc.png", "eagc": "fig3_eagc.png"}
+    figs = [plot_frequency(r.run.traj, out / names[c], case=case, title=f"{case.name} — {titles[c]}")
+            for c, r in runs.items()]
+    figs.append(plot_comparison({c: r.run.traj for c, r in runs.items()}, out / "comparison.png",
+                                case=case))
+    figs.append(plot_modes({c: modes(case, c) for c in runs}, out / "modes.png", case=case))
+    rows = {c: r.table for c, r in runs.items()}
+    table = markdown_table(case, rows)
+    (out / "comparison.md").write_text(table)
+    (out / "comparison.json").write_text(json.dumps(rows, indent=2) + "\n")
     print(table)
-    print(f"figures: {fig} and {out}/<control>/frequency.png")
-    print(f"table:   {out}/comparison.md; summaries: {out}/<control>/summary.json")
+    print("figures:    " + ", ".join(str(f) for f in figs))
+    print(f"table:      {out}/comparison.md (and comparison.json)")
+    print("recordings: " + ", ".join(f"{out}/{c}/run.mcap" for c in runs))
     return 0
