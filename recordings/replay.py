@@ -68,15 +68,22 @@ def select(messages, opts: ReplayOptions):
     return out
 
 
+@dataclass
+class ReplayResult:
+    published: int = 0
+    play_s: float = 0.0  # wall time from the first publication to the last
+
+
 def replay(path: Path, endpoint: str, opts: ReplayOptions, controls: Controls | None = None,
-           progress: Callable[[int, int], None] | None = None) -> int:
-    """Publish the selected messages; returns how many were published."""
+           progress: Callable[[int, int], None] | None = None) -> ReplayResult:
+    """Publish the selected messages; returns how many, and over how long."""
     rec = open_recording(Path(path))
     old = rec.metadata.get("run", {}).get("run_id", "")
     run_id = opts.run_id or old or "replay"
     chosen = select(list(iter_messages(Path(path))), opts)
     controls = controls or Controls()
-    published = 0
+    res = ReplayResult()
+    first = None
     with Node(endpoint, run_id, "replay") as node:
         clock_key, clock_seq = Keys(run_id).clock(), 0
         time.sleep(0.3)  # let subscribers' declarations reach this session
@@ -85,7 +92,7 @@ def replay(path: Path, endpoint: str, opts: ReplayOptions, controls: Controls | 
             t_first = chosen[0][2] if chosen else 0
             for i, (key, data, log_time, _, _) in enumerate(chosen):
                 if not controls.wait_turn():
-                    return published
+                    return res
                 if controls.paused.is_set():
                     wall0 = time.monotonic() - (log_time - t_first) / 1e9 / opts.rate
                 due = wall0 + (log_time - t_first) / 1e9 / opts.rate
@@ -95,7 +102,10 @@ def replay(path: Path, endpoint: str, opts: ReplayOptions, controls: Controls | 
                 if opts.run_id and old:
                     key = key.replace(f"eagc/{old}/", f"eagc/{run_id}/", 1)
                 node.put_bytes(key, data)
-                published += 1
+                now = time.monotonic()
+                first = now if first is None else first
+                res.published += 1
+                res.play_s = now - first
                 if opts.clock and key.endswith("/plant/grid/grid"):
                     t_sim = _t_of(data)
                     node.put(clock_key, Message("clock", "replay", clock_seq, 0, t_sim, 1.0,
@@ -104,7 +114,7 @@ def replay(path: Path, endpoint: str, opts: ReplayOptions, controls: Controls | 
                 if progress:
                     progress(i + 1, len(chosen))
             if not opts.loop or controls.quit.is_set():
-                return published
+                return res
 
 
 def _t_of(data: bytes) -> float:

@@ -140,9 +140,8 @@ def _collect(endpoint: str, pattern: str) -> tuple[Node, queue.Queue]:
 
 
 def _play(path, endpoint, opts):
-    t0 = time.monotonic()
-    n = replay(path, endpoint, opts)
-    return n, time.monotonic() - t0 - 0.3  # minus the replayer's settle time
+    res = replay(path, endpoint, opts)
+    return res.published, res.play_s
 
 
 def test_replay_same_bytes_rate_and_filters(tmp_path):
@@ -293,7 +292,7 @@ def test_replay_pause_and_step(tmp_path):
             controls.quit.set()
         import threading
         threading.Thread(target=drive, daemon=True).start()
-        n = replay(path, endpoint, ReplayOptions(), controls)
+        n = replay(path, endpoint, ReplayOptions(), controls).published
     finally:
         router.close()
     assert n == 3

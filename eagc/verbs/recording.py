@@ -206,6 +206,6 @@ def replay(args: argparse.Namespace) -> int:
                          args.exclude_topics, args.run_id, args.clock)
     controls = Controls()
     keyboard(controls)
-    n = do_replay(args.file, args.connect, opts, controls)
-    print(f"replayed {n} messages", file=sys.stderr)
+    res = do_replay(args.file, args.connect, opts, controls)
+    print(f"replayed {res.published} messages in {res.play_s:.2f} s", file=sys.stderr)
     return 0
