@@ -36,6 +36,7 @@ class GenLogic:
         self.cmd_key = keys.cmd(self.area_id, gen_id)
         self.state = initial_component_state(1)
         self.v_up = 0.0
+        self.p_e = float(self.own.p_ref[0])  # held when no measurement is usable
 
     def inputs(self) -> list[str]:
         return [self.meas_key, self.cmd_key]
@@ -47,7 +48,9 @@ class GenLogic:
     def step(self, k: int, msgs: dict[str, Message]) -> list[Out]:
         if self.cmd_key in msgs:
             self.v_up = msgs[self.cmd_key].val["v_up"]
-        p_e = np.array([msgs[self.meas_key].val["p_e"]])
+        if self.meas_key in msgs:
+            self.p_e = msgs[self.meas_key].val["p_e"]
+        p_e = np.array([self.p_e])
         self.state, u = component_step(self.own, self.state, p_e, np.array([self.v_up]),
                                        local_control=self.control == "eagc")
         tick, per = self.per.tick, self.per
@@ -75,7 +78,10 @@ class AreaLogic:
         self.zc_keys = [keys.zc(g) for g in self.gens]
         self.st, self.agc_st = AreaState(0.0, 0.0), AgcState(0.0, 0.0)
         self.v_up = np.zeros(len(self.gens))
-        self.v_s, self.us_tick = 0.0, None
+        self.v_s = 0.0
+        self.us_taken: int | None = None  # tick of the last coordinator command taken
+        self.z_c = np.zeros(len(self.gens))  # last usable z_c of each generator (held)
+        self.tie = (self.area_prm.tie_schedule, 1.0)  # last usable (export, freq)
 
     def inputs(self) -> list[str]:
         return [self.tie_key, self.us_key, *self.zc_keys]
@@ -87,29 +93,33 @@ class AreaLogic:
         need = [(self.tie_key, k)]
         if per.is_area_tick(k):
             due = per.system_command_due(k)
-            if due is not None and due != self.us_tick:
+            if due is not None and due != self.us_taken:
                 need.append((self.us_key, due))
             need += [(key, k) for key in self.zc_keys]
         return need
 
     def step(self, k: int, msgs: dict[str, Message]) -> list[Out]:
         per, tick = self.per, self.per.tick
-        tie = msgs[self.tie_key]
+        if self.tie_key in msgs:
+            self.tie = (msgs[self.tie_key].val["tie_export"], msgs[self.tie_key].val["freq"])
+        tie_export, freq = self.tie
         out: list[Out] = []
+        if per.is_area_tick(k) and (due := per.system_command_due(k)) is not None:
+            self.us_taken = due
         if self.us_key in msgs:
-            self.v_s, self.us_tick = msgs[self.us_key].val["v_s"], msgs[self.us_key].tick
+            self.v_s = msgs[self.us_key].val["v_s"]
         if per.is_area_tick(k):
-            z_c = np.array([msgs[key].val["z_c"] if key in msgs else 0.0 for key in self.zc_keys])
-            self.st, cmd = area_step(self.area_prm, self.st, z_c, tie.val["tie_export"], self.v_s)
+            for j, key in enumerate(self.zc_keys):
+                if key in msgs:
+                    self.z_c[j] = msgs[key].val["z_c"]
+            self.st, cmd = area_step(self.area_prm, self.st, self.z_c.copy(), tie_export, self.v_s)
             if self.control == "eagc":
                 self.v_up = cmd
-            ace = (tie.val["tie_export"] - self.area_prm.tie_schedule
-                   + self.bias * (tie.val["freq"] - 1.0))
+            ace = tie_export - self.area_prm.tie_schedule + self.bias * (freq - 1.0)
             out.append(Out(self.keys.zr(self.area_id), "zr", k, k * tick, per.system * tick * 2,
                            {"z_r": self.st.z_r, "ace": ace}))
         if self.control == "agc" and per.is_agc_tick(k):
-            self.agc_st, self.v_up = agc_step(self.agc_prm, self.agc_st, tie.val["tie_export"],
-                                              tie.val["freq"])
+            self.agc_st, self.v_up = agc_step(self.agc_prm, self.agc_st, tie_export, freq)
         for j, g in enumerate(self.gens):
             out.append(Out(self.keys.cmd(self.area_id, g), "cmd", k, k * tick,
                            per.area * tick * 2, {"v_up": self.v_up[j]}))

@@ -18,6 +18,7 @@ class CoordinatorLogic:
         self.areas = [str(a) for a in case.areas.ids]
         self.prm, self.per, self.control, self.keys = prm, periods, control, keys
         self.zr_keys = [keys.zr(a) for a in self.areas]
+        self.z_r = np.zeros(len(self.areas))  # last usable z_r of each area (held)
 
     def inputs(self) -> list[str]:
         return list(self.zr_keys)
@@ -28,8 +29,10 @@ class CoordinatorLogic:
         return [(key, k) for key in self.zr_keys]
 
     def step(self, k: int, msgs: dict[str, Message]) -> list[Out]:
-        z_r = np.array([msgs[key].val["z_r"] if key in msgs else 0.0 for key in self.zr_keys])
-        z_s, v_s = system_step(self.prm, z_r)
+        for j, key in enumerate(self.zr_keys):
+            if key in msgs:
+                self.z_r[j] = msgs[key].val["z_r"]
+        z_s, v_s = system_step(self.prm, self.z_r.copy())
         if self.control != "eagc":
             v_s = np.zeros(len(self.areas))
         tick = self.per.tick

@@ -11,12 +11,14 @@ from eagc.errors import UsageError
 from plant_sim.errors import ConvergenceError, PowerFlowError
 from recordings.mcapio import RecordingError
 from topology.errors import TopologyError
+from wire.impair import ImpairmentError
 
 VERBS = {
     "simulate": "run plant and controllers in one process",
     "run": "run every layer as its own process over Zenoh, recorded to MCAP",
     "modes": "eigenvalues of the linearised closed loop",
     "demo": "compare primary, AGC and E-AGC on one case (figures and table)",
+    "sweep": "regulation quality against communication delay and loss (table and figure)",
 }
 # single processes of a run, started by hand: (verb, help, add_arguments, main) in verbs.process
 PROCESS_VERBS = {
@@ -70,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args._main(args))
-    except (TopologyError, UsageError, RecordingError) as exc:
+    except (TopologyError, UsageError, RecordingError, ImpairmentError) as exc:
         print(f"eagc {args.verb}: error: {exc}", file=sys.stderr)
         return 2
     except (PowerFlowError, ConvergenceError) as exc:

@@ -22,14 +22,19 @@ from plant_sim.measure import operating_point
 from recordings.mcapio import McapSink
 from recordings.recorder import describe, git_commit, package_version
 from topology.case import Case
+from wire.impair import inbox_for, receive
 from wire.outputs import Numberer, Out
 from wire.protocol import Keys, Message, encode
 
 
 def record_in_process(case: Case, control: str, path: Path, duration: float | None = None,
                       run_id: str = "simulate", scenario: str | None = None,
-                      progress: Callable[[float, float], None] | None = None) -> float:
-    """Run the case with every layer's logic in this process; write ``path``. Returns wall s."""
+                      progress: Callable[[float, float], None] | None = None,
+                      impairments: tuple = (), seed: int | None = None) -> float:
+    """Run the case with every layer's logic in this process; write ``path``. Returns wall s.
+
+    ``impairments`` (rule tables) are added to the scenario's; ``seed`` replaces its seed.
+    """
     wall0 = time.perf_counter()
     duration = float(duration if duration is not None else case.scenario.duration_s)
     keys = Keys(run_id)
@@ -43,7 +48,11 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
     sp = system_params(per.system * per.tick, float(case.control["eagc"]["Q_system"]),
                        case.areas.R_system)
     coord = CoordinatorLogic(case, sp, per, control, keys)
-    numbers = {name: Numberer(name) for name in ["plant", *gens, *areas, "coordinator"]}
+    names = ["plant", *gens, *areas, "coordinator"]
+    numbers = {name: Numberer(name) for name in names}
+    rules = tuple(case.scenario.impairments) + tuple(impairments)
+    seed = case.scenario.impairment_seed if seed is None else seed
+    inboxes = {name: inbox_for(rules, seed, name, per.tick) for name in names}
     inbox: dict[tuple[str, int], Message] = {}
     sink = McapSink(path, library=f"eagc {package_version()}")
     sink.metadata("run", {"run_id": run_id, "case": case.name, "control": control,
@@ -51,7 +60,7 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
                           "eagc_version": package_version(), "git_commit": git_commit(),
                           "case_file": Path(case.source).name,
                           "scenario_file": Path(scenario).name if scenario else ""})
-    describe(sink, case, scenario)
+    describe(sink, case, scenario, {"rules": list(rules)}, seed)
 
     def emit(sender: str, outs: list[Out]) -> None:
         for out in outs:
@@ -60,10 +69,17 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
             sink.write(out.key, encode(msg), now, now, msg.seq)
             inbox[(out.key, msg.tick)] = msg
 
+    def inputs_of(name: str, logic, need, k: int):
+        physical = {key: inbox.pop((key, t)) for key, t in need}
+        msgs, fates = receive(inboxes[name], physical, logic.inputs(), k,
+                              lambda key: keys.fate(name, key))
+        emit(name, fates)
+        return msgs
+
     def run(sender: str, logic, k: int) -> None:
         need = logic.needs(k)
         if need is not None:
-            emit(sender, logic.step(k, {key: inbox.pop((key, t)) for key, t in need}))
+            emit(sender, logic.step(k, inputs_of(sender, logic, need, k)))
 
     n_ticks = per.n_ticks(duration)
     try:
@@ -71,7 +87,7 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
             emit("plant", plant.measure(k))
             for name, logic in (*gens.items(), *areas.items(), ("coordinator", coord)):
                 run(name, logic, k)
-            plant.apply({key: inbox.pop((key, t)) for key, t in plant.needs(k)})
+            plant.apply(inputs_of("plant", plant, plant.needs(k), k))
             for key in [key for key in inbox if key[1] <= k - 2 * per.system]:
                 del inbox[key]  # measurements nobody consumes at this tick
             if k < n_ticks:

@@ -13,7 +13,8 @@ import time
 
 from plant_sim.logic import PlantLogic
 from topology import load_case
-from wire.process import Outbox, subscribe_inputs, wait_for_peers
+from wire.impair import receive
+from wire.process import Outbox, inbox_of, subscribe_inputs, wait_for_peers
 from wire.runconf import RunConfig, process_names
 from wire.transport import Node
 
@@ -25,6 +26,7 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
         logic = PlantLogic(case, out.keys)
         n_ticks = round((conf.duration or case.scenario.duration_s) / logic.tick)
         box = subscribe_inputs(node, logic.inputs(), conf.wait_timeout_s)
+        inbox = inbox_of(conf, "plant", logic.tick)
         node.announce()
         peers = [p for p in process_names(logic.gens, logic.areas) if p != "plant"]
         wait_for_peers(node, peers + (["recorder"] if wait_for_recorder else []))
@@ -35,7 +37,12 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
             for o in logic.measure(k):
                 out.send(o)
             if conf.clock == "lockstep":
-                logic.apply({key: box.take(key, tick) for key, tick in logic.needs(k)})
+                physical = {key: box.take(key, tick) for key, tick in logic.needs(k)}
+                msgs, fates = receive(inbox, physical, logic.inputs(), k,
+                                      lambda key: out.keys.fate("plant", key))
+                for o in fates:
+                    out.send(o)
+                logic.apply(msgs)
             else:
                 box.drain()
                 logic.apply({key: m for key in logic.u_keys if (m := box.latest(key))})

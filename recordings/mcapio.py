@@ -46,7 +46,9 @@ class McapSink:
     def channel(self, key: str) -> int:
         ch = self._channels.get(key)
         if ch is None:
-            kind = key.split("/")[4] if key.count("/") >= 4 else ""
+            parts = key.split("/")
+            kind = "fate" if len(parts) > 2 and parts[2] == "fate" else (
+                parts[4] if len(parts) > 4 else "")
             ch = self.w.register_channel(key, "msgpack", self._schemas.get(kind, 0),
                                          {"kind": kind})
             self._channels[key] = ch

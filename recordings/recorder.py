@@ -42,7 +42,8 @@ def git_commit() -> str:
         return "unknown"
 
 
-def describe(sink: McapSink, case, scenario: str | None, impairments: dict | None = None) -> None:
+def describe(sink: McapSink, case, scenario: str | None, impairments: dict | None = None,
+             seed: int | None = None) -> None:
     """Make the file self-contained: topology, controller parameters, scenario, files attached."""
     sink.metadata("control", {k: json.dumps(v) for k, v in case.control.items()})
     sink.metadata("scenario", {"toml": json.dumps(case.raw.get("scenario", {}))})
@@ -50,7 +51,8 @@ def describe(sink: McapSink, case, scenario: str | None, impairments: dict | Non
                                "generators": json.dumps([str(g) for g in case.gens.ids]),
                                "areas": json.dumps([str(a) for a in case.areas.ids]),
                                "s_base_mva": str(case.s_base_mva), "f_base_hz": str(case.f_base_hz)})
-    sink.metadata("impairments", {"config": json.dumps(impairments or {}), "seed": "none"})
+    sink.metadata("impairments", {"config": json.dumps(impairments or {}),
+                                  "seed": json.dumps(seed)})
     now = time.time_ns()
     src = Path(case.source)
     if src.is_file():
@@ -71,7 +73,10 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
         "eagc_version": package_version(), "git_commit": git_commit(),
         "case_file": Path(case.source).name,
         "scenario_file": Path(conf.scenario).name if conf.scenario else ""})
-    describe(sink, case, conf.scenario)
+    from wire.runconf import impairment_setup
+
+    rules, seed = impairment_setup(conf, case.scenario.impairments, case.scenario.impairment_seed)
+    describe(sink, case, conf.scenario, {"rules": list(rules)}, seed)
     received_from: Counter[str] = Counter()
     announced: dict[str, int] = {}
     rejected: Counter[str] = Counter()

@@ -3,6 +3,7 @@ what it would send with what it did send, byte for byte (exact for lock-step rec
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from plant_sim.measure import operating_point
 from plant_sim.model import build_plant
 from recordings.mcapio import RecordingError
 from recordings.report import LoadedRun, load_run
+from wire.impair import inbox_for, receive
 from wire.outputs import Numberer, Out
 from wire.protocol import Keys, Message, MessageError, decode, encode
 
@@ -78,6 +80,10 @@ def verify(path: Path, process: str) -> VerifyResult:
     recorded = {k: [d for _, d in sorted(v)] for k, v in sent.items()}
     numbers = Numberer(process)
     compared = 0
+    imp = run.rec.metadata.get("impairments", {})
+    rules = tuple(json.loads(imp.get("config", "{}")).get("rules", []))
+    seed = json.loads(imp.get("seed", "0")) or 0
+    inbox = inbox_for(rules, seed, process, run.case.control["component_period_s"])
     n_ticks = len(run.traj["t"]) - 1
 
     def check(outs: list[Out]) -> str | None:
@@ -106,7 +112,11 @@ def verify(path: Path, process: str) -> VerifyResult:
         if missing:
             return VerifyResult(process, compared,
                                 f"input {missing[0][0]} for tick {missing[0][1]} is not recorded")
-        msgs = {key: inputs[(key, t)] for key, t in need}
+        physical = {key: inputs[(key, t)] for key, t in need}
+        msgs, fates = receive(inbox, physical, logic.inputs(), k,
+                              lambda key: keys.fate(process, key))
+        if (diff := check(fates)) is not None:
+            return VerifyResult(process, compared, diff)
         if isinstance(logic, PlantLogic):
             logic.apply(msgs)
             if k < n_ticks:

@@ -119,6 +119,8 @@ class Scenario:
     duration_s: float
     events: list[Event] = field(default_factory=list)
     res_profiles: list[ResProfile] = field(default_factory=list)
+    impairments: tuple = ()  # raw [[scenario.impairment]] tables (wire.impair validates them)
+    impairment_seed: int = 0
 
 
 @dataclass(frozen=True)

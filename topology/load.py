@@ -392,10 +392,17 @@ def build_scenario(src: str, raw: Any, case: Case) -> Scenario:
     """Validate the [scenario] table: duration, disturbance events and RES profiles."""
     if not isinstance(raw, dict):
         raise TopologyError(f"{src}: [scenario] must be a table")
-    unknown = set(raw) - {"duration_s", "event", "res_profile"}
+    unknown = set(raw) - {"duration_s", "event", "res_profile", "impairment", "impairment_seed"}
     if unknown:
         raise TopologyError(f"{src}: [scenario]: unknown key '{sorted(unknown)[0]}' "
-                            "(expected duration_s, event, res_profile)")
+                            "(expected duration_s, event, res_profile, impairment, "
+                            "impairment_seed)")
+    seed = raw.get("impairment_seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise TopologyError(f"{src}: [scenario]: impairment_seed must be an integer >= 0")
+    imp = raw.get("impairment", [])
+    if not isinstance(imp, list):
+        raise TopologyError(f"{src}: [scenario]: impairment must be an array of tables")
     duration = raw.get("duration_s", 60.0)
     if not isinstance(duration, (int, float)) or isinstance(duration, bool) or not duration > 0:
         raise TopologyError(f"{src}: [scenario]: duration_s must be > 0 (got {duration!r})")
@@ -457,7 +464,7 @@ def build_scenario(src: str, raw: Any, case: Case) -> Scenario:
                 p = Path(case.source).parent / p
             params["path"] = str(p)
         profiles.append(ResProfile(ix, kind, params))
-    return Scenario(float(duration), events, profiles)
+    return Scenario(float(duration), events, profiles, tuple(imp), seed)
 
 
 def _num(src: str, where: str, key: str, v: Any, lo: float, strict: bool = False) -> float:

@@ -11,10 +11,11 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from wire.impair import ImpairedInbox, inbox_for, receive
 from wire.mailbox import Mailbox, WaitTimeoutError
 from wire.outputs import Numberer, Out
 from wire.protocol import Keys
-from wire.runconf import RunConfig
+from wire.runconf import RunConfig, impairment_setup
 from wire.transport import Node
 
 
@@ -77,14 +78,19 @@ class Outbox:
         self.node.put(key, self.numbers.end_of_stream(key))
 
 
-def run_lockstep(logic, box: Mailbox, outbox: Outbox, n_ticks: int) -> None:
-    """Drive a logic object through ticks 0..n_ticks, taking exactly the messages it needs."""
+def run_lockstep(logic, box: Mailbox, outbox: Outbox, n_ticks: int,
+                 inbox: ImpairedInbox | None = None) -> None:
+    """Drive a logic object through ticks 0..n_ticks: take exactly the messages it needs (they
+    all arrive), let the impairment layer decide which are usable, step, publish."""
+    receiver = outbox.node.process
     for k in range(n_ticks + 1):
         need = logic.needs(k)
         if need is None:
             continue
-        msgs = {key: box.take(key, tick) for key, tick in need}
-        for out in logic.step(k, msgs):
+        physical = {key: box.take(key, tick) for key, tick in need}
+        msgs, fates = receive(inbox, physical, logic.inputs(), k,
+                              lambda key: outbox.keys.fate(receiver, key))
+        for out in (*fates, *logic.step(k, msgs)):
             outbox.send(out)
 
 
@@ -111,10 +117,19 @@ def serve(conf: RunConfig, process: str, build, realtime, watch=None) -> int:
         done = watch(node, logic) if watch else None
         node.announce()
         if conf.clock == "lockstep":
-            run_lockstep(logic, box, out, n_ticks)
+            run_lockstep(logic, box, out, n_ticks, inbox_of(conf, process, logic.per.tick))
         else:
             realtime(logic, box, out, n_ticks, plant_eos, conf)
         if done is not None:
             done.set()
         out.end_of_stream()
     return 0
+
+
+def inbox_of(conf: RunConfig, receiver: str, tick: float) -> ImpairedInbox | None:
+    """The impairment layer of a process, from the run's scenario and command line."""
+    from topology import load_case
+
+    sc = load_case(conf.case, conf.scenario).scenario
+    rules, seed = impairment_setup(conf, sc.impairments, sc.impairment_seed)
+    return inbox_for(rules, seed, receiver, tick)

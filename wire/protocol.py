@@ -55,6 +55,10 @@ KINDS: dict[str, Kind] = {
     "grid": Kind("plant", {"load_p": "pu total load", "res_p": "pu total RES",
                            "energy_residual": "pu"},
                  "whole-plant monitoring values, plant -> recorder and launcher"),
+    "fate": Kind("fate", {"sent_tick": "tick the message was sent for", "seq": "its sequence",
+                          "dropped": "1 if dropped", "delay_s": "added delay, s",
+                          "copies": "2 if duplicated"},
+                 "what the impairment layer did to one received message (only impaired ones)"),
     "clock": Kind("replay", {"t_sim": "s, simulated time of the replayed tick"},
                   "simulated clock published by eagc replay --clock (like ROS /clock)"),
     "eos": Kind("any", {"messages": "count of data messages this sender published"},
@@ -217,6 +221,10 @@ class Keys:
     def eos(self, process: str) -> str:
         layer, _, ident = process.partition("/")
         return key(self.run, layer, ident or layer, "eos")
+
+    def fate(self, receiver: str, key: str) -> str:
+        """Fate record of a message on ``key`` as ``receiver`` saw it."""
+        return f"{ROOT}/{self.run}/fate/{receiver}/{key.split('/', 2)[2]}"
 
     def clock(self) -> str:
         return key(self.run, "replay", "clock", "clock")

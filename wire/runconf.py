@@ -22,9 +22,19 @@ class RunConfig:
     # export per area, pu); a process started without it solves the power flow itself
     p_ref: tuple[float, ...] | None = None
     tie_schedule: tuple[float, ...] | None = None
+    # impairment rules added on the command line (after the scenario's) and the seed
+    # (None: the scenario's impairment_seed)
+    impairments: tuple = ()
+    seed: int | None = None
 
 
 def process_names(gen_ids: list, area_ids: list) -> list[str]:
     """Names of the processes of a run (also their liveliness-token suffixes)."""
     return (["plant"] + [f"gen/{g}" for g in gen_ids] + [f"area/{a}" for a in area_ids]
             + ["coordinator"])
+
+
+def impairment_setup(conf: RunConfig, scenario_rules: tuple, scenario_seed: int) -> tuple:
+    """(rules, seed) in force for a run: the scenario's rules, then the command line's."""
+    return tuple(scenario_rules) + tuple(conf.impairments), (
+        scenario_seed if conf.seed is None else conf.seed)

@@ -32,6 +32,37 @@ def add_run_arguments(p: argparse.ArgumentParser, need_id: bool = False) -> None
                    help="separates concurrent runs (letters, digits, _ . -)")
     p.add_argument("--connect", required=need_id, default=None, metavar="tcp/HOST:PORT",
                    help="join this Zenoh router instead of starting one")
+    add_impairment_arguments(p)
+
+
+def add_impairment_arguments(p: argparse.ArgumentParser) -> None:
+    """``--delay``, ``--loss``, ``--impair-keys``, ``--seed`` (docs/protocol.md, impairments)."""
+    p.add_argument("--delay", default=None, metavar="D",
+                   help="constant delay on the communication links, e.g. 50ms (lock-step)")
+    p.add_argument("--loss", type=float, default=None, metavar="P",
+                   help="Bernoulli loss probability on the communication links")
+    p.add_argument("--impair-keys", default=None, metavar="PATTERNS",
+                   help="comma-separated key patterns to impair instead (e.g. '*/zc,*/zr')")
+    p.add_argument("--seed", type=int, default=None, help="impairment seed (default: scenario's)")
+
+
+def impairment_args(args: argparse.Namespace) -> tuple[tuple, int | None]:
+    """(rules, seed) from the command line; bad values are a UsageError."""
+    from wire.impair import ImpairmentError, command_line_rule, parse_seconds
+
+    try:
+        delay = None if args.delay is None else parse_seconds(args.delay)
+    except ValueError:
+        raise UsageError(f"--delay must be a duration like 50ms or 0.05 (got {args.delay!r})") from None
+    if args.loss is not None and not (0.0 <= args.loss <= 1.0):
+        raise UsageError(f"--loss must be a probability in [0, 1] (got {args.loss})")
+    if args.seed is not None and args.seed < 0:
+        raise UsageError(f"--seed must be >= 0 (got {args.seed})")
+    try:
+        rule = command_line_rule(delay, args.loss, args.impair_keys)
+    except ImpairmentError as exc:
+        raise UsageError(str(exc)) from None
+    return ((rule,) if rule else ()), args.seed
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -57,8 +88,12 @@ def check_run_arguments(args: argparse.Namespace) -> None:
 
 
 def config_from_args(args: argparse.Namespace, solve_operating_point: bool = True):
-    return default_config(args.case, args.control, args.clock, args.speed, args.duration,
+    from dataclasses import replace
+
+    rules, seed = impairment_args(args)
+    conf = default_config(args.case, args.control, args.clock, args.speed, args.duration,
                           args.scenario, args.run_id, args.connect, solve_operating_point)
+    return replace(conf, impairments=rules, seed=seed)
 
 
 def main(args: argparse.Namespace) -> int:

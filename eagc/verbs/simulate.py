@@ -16,6 +16,7 @@ import numpy as np
 from eagc.controllers import CONTROL_MODES
 from eagc.errors import UsageError
 from eagc.outputs import prepare_out_dir
+from eagc.verbs.run import add_impairment_arguments, impairment_args
 from topology import load_case
 
 
@@ -29,6 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
     p.add_argument("--no-plot", action="store_true", help="do not draw DIR/frequency.png")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    add_impairment_arguments(p)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -38,11 +40,13 @@ def main(args: argparse.Namespace) -> int:
 
     if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration must be a positive number of seconds (got {args.duration})")
+    rules, seed = impairment_args(args)
     case = load_case(args.case, args.scenario)
     out = prepare_out_dir(args.out or Path("runs") / f"{case.name}_{args.control}", args.overwrite)
     progress = None if args.quiet else stderr_progress(f"simulate {case.name} {args.control}")
     wall = record_in_process(case, args.control, out / "run.mcap", args.duration,
-                             scenario=args.scenario, progress=progress)
+                             scenario=args.scenario, progress=progress, impairments=rules,
+                             seed=seed)
     run = load_run(out / "run.mcap", case)
     summary = run_summary(run)
     summary["wall_s"] = round(wall, 3)
