@@ -19,7 +19,10 @@ def tables() -> str:
             ("cmd", k.cmd("1", "G1"), "area agent 1", "generator agent G1"),
             ("zr", k.zr("1"), "area agent 1", "coordinator"),
             ("us", k.us("1"), "coordinator", "area agent 1"),
-            ("eos", k.eos("gen/G1"), "every process", "recorder, launcher")]
+            ("eos", k.eos("gen/G1"), "every process", "recorder, launcher"),
+            ("fate", k.fate("gen/G1", k.cmd("1", "G1")), "every receiver (impaired fates only)",
+             "recorder"),
+            ("clock", k.clock(), "`eagc replay --clock`", "any subscriber")]
     out = [_MARK, "", f"Schema version {SCHEMA_VERSION}.", "",
            "| kind | key (run id RUN) | sender | receivers | values (unit) | meaning |",
            "|---|---|---|---|---|---|"]
