@@ -49,7 +49,7 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
                 box.forget_before(k)
             if k < n_ticks:
                 logic.advance()
-        out.end_of_stream()
+        out.end_of_stream(dict(box.rejected))
     return 0
 
 

@@ -44,6 +44,7 @@ def message_accounting(messages) -> dict[str, Any]:
     """Per channel: messages recorded against the count its sender announced in its eos."""
     recorded: Counter[str] = Counter()
     announced: dict[str, int] = {}
+    rejected: dict[str, dict[str, int]] = {}
     undecodable = 0
     for key, data, *_ in messages:
         rel = key.split("/", 2)[2] if key.count("/") >= 2 else key
@@ -56,6 +57,8 @@ def message_accounting(messages) -> dict[str, Any]:
             for f, n in msg.val.items():
                 if f.startswith("n:"):
                     announced[f[2:]] = int(n)
+                elif f.startswith("r:"):
+                    rejected.setdefault(msg.sender, {})[f[2:]] = int(n)
         else:
             recorded[rel] += 1
     channels = sorted(set(recorded) | set(announced))
@@ -63,7 +66,8 @@ def message_accounting(messages) -> dict[str, Any]:
     lost = sum(max(0, (v["sent"] or 0) - v["recorded"]) for v in per.values())
     complete = all(v["sent"] is not None and v["sent"] == v["recorded"] for v in per.values())
     return {"recorded": sum(recorded.values()), "sent": sum(announced.values()), "lost": lost,
-            "undecodable": undecodable, "complete": complete, "by_channel": per}
+            "undecodable": undecodable, "complete": complete, "by_channel": per,
+            "rejected_by_receivers": rejected}
 
 
 def run_summary(run: LoadedRun) -> dict[str, Any]:

@@ -7,7 +7,18 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from wire.protocol import KINDS, Message, MessageError, decode, encode, json_schema, key, run_prefix
+from wire.protocol import (
+    BOUNDS,
+    KINDS,
+    Message,
+    MessageError,
+    decode,
+    encode,
+    expected_sender,
+    json_schema,
+    key,
+    run_prefix,
+)
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 
@@ -18,7 +29,7 @@ def messages(draw):
     return Message(kind=kind, sender=draw(st.sampled_from(["gen/G1", "area/1", "plant", "system"])),
                    seq=draw(st.integers(0, 2**40)), tick=draw(st.integers(0, 2**31)),
                    t=draw(st.floats(0, 1e6)), ttl=draw(st.floats(1e-3, 1e3)),
-                   val={f: draw(finite) for f in KINDS[kind].fields})
+                   val={f: draw(st.floats(*BOUNDS.get(f, (-1e9, 1e9)))) for f in KINDS[kind].fields})
 
 
 @given(messages())
@@ -55,6 +66,7 @@ def _payload(**over):
     ({"val": {"u": 1.0, "w": 2.0}}, "unknown value 'w'"),
     ({"tick": True}, "field 'tick' must be int"),
     ({"extra": 1}, "unknown field 'extra'"),
+    ({"val": {"u": 50.0}}, "value 'u' out of physical bounds"),
 ])
 def test_rejections_name_the_rule(over, rule):
     with pytest.raises(MessageError, match=rule.replace("(", r"\(")):
@@ -95,3 +107,32 @@ def test_protocol_page_tables_are_generated_from_the_schema():
 
     page = (Path(__file__).parents[1] / "docs" / "protocol.md").read_text()
     assert render(page) == page, "regenerate: python -m wire.docs"
+
+
+def test_expected_senders():
+    assert expected_sender("eagc/r/gen/G1/u") == "gen/G1"
+    assert expected_sender("eagc/r/area/1/cmd/G1") == "area/1"
+    assert expected_sender("eagc/r/plant/G1/meas") == "plant"
+    assert expected_sender("eagc/r/system/coordinator/us/1") == "coordinator"
+    assert expected_sender("eagc/r/fate/gen/G1/area/1/cmd/G1") is None
+
+
+def test_mailbox_rejects_and_counts_by_reason():
+    import queue
+
+    from wire.mailbox import Mailbox
+    from wire.transport import Received
+
+    q: queue.Queue = queue.Queue()
+    box = Mailbox(q, timeout_s=0.5)
+    k = "eagc/r/gen/G1/u"
+    ok = Message("u", "gen/G1", 0, 0, 0.0, 0.04, {"u": 0.0})
+    for data in [encode(ok), encode(ok),  # the second is a replay
+                 encode(Message("u", "gen/G2", 1, 1, 0.02, 0.04, {"u": 0.0})),  # forged sender
+                 b"\x00garbage", encode(ok)[:7], msgpack.packb({"v": 1}),
+                 _payload(val={"u": float("nan")})]:
+        q.put(Received(k, data, 0, 0))
+    box.drain()
+    assert box.received == 1 and box.take(k, 0) == ok
+    assert box.rejected == {"replayed sequence number": 1, "sender not allowed on key": 1,
+                            "undecodable": 2, "missing field": 1, "finite number": 1}

@@ -11,7 +11,7 @@ import queue
 import time
 from collections import Counter
 
-from wire.protocol import Message, MessageError, decode
+from wire.protocol import Message, MessageError, decode, expected_sender
 from wire.transport import Received
 
 
@@ -27,6 +27,7 @@ class Mailbox:
         self._latest: dict[str, Message] = {}
         self.rejected: Counter[str] = Counter()
         self.received = 0
+        self._last_seq: dict[str, int] = {}
 
     def pump(self, block: bool = True, timeout: float | None = None) -> bool:
         """File one queued sample (waiting up to ``timeout`` if ``block``); False if none came."""
@@ -46,8 +47,17 @@ class Mailbox:
         try:
             msg = decode(item.payload)
         except MessageError as exc:
-            self.rejected[str(exc).split(":")[0]] += 1
+            self.rejected[_reason(str(exc))] += 1
             return
+        allowed = expected_sender(item.key)
+        if allowed is not None and msg.sender != allowed:
+            self.rejected["sender not allowed on key"] += 1
+            return
+        last = self._last_seq.get(item.key)
+        if last is not None and msg.seq <= last:
+            self.rejected["replayed sequence number"] += 1
+            return
+        self._last_seq[item.key] = msg.seq
         self.received += 1
         self._box[(item.key, msg.tick)] = msg
         old = self._latest.get(item.key)
@@ -75,3 +85,14 @@ class Mailbox:
         """Drop filed messages older than ``tick`` (real time keeps only what is current)."""
         for k in [k for k in self._box if k[1] < tick]:
             del self._box[k]
+
+
+def _reason(text: str) -> str:
+    """The rule a payload broke, without the values that broke it (a stable counter key)."""
+    head = text.split(" (")[0]
+    for rule in ("undecodable", "not a map", "missing field", "unknown field", "finite number",
+                 "out of physical bounds", "schema version", "unknown kind", "negative",
+                 "t must be", "missing value", "unknown value", "eos: values", "must be"):
+        if rule in head:
+            return rule
+    return head[:40]

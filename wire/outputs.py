@@ -37,9 +37,10 @@ class Numberer:
             self.sent += 1
         return Message(out.kind, self.sender, seq, out.tick, out.t, out.ttl, out.val)
 
-    def end_of_stream(self, key: str) -> Message:
+    def end_of_stream(self, key: str, rejected: dict[str, int] | None = None) -> Message:
         """The eos message: total and per-key counts of the data messages published (keys
         without their ``eagc/<run-id>/`` prefix, so the bytes do not depend on the run id)."""
         val = {"messages": float(self.sent)}
         val.update({f"n:{k.split('/', 2)[2]}": float(n) for k, n in sorted(self.seq.items())})
+        val.update({f"r:{reason}": float(n) for reason, n in sorted((rejected or {}).items())})
         return self.message(Out(key, "eos", 0, 0.0, 1.0, val))

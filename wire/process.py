@@ -72,10 +72,11 @@ class Outbox:
     def send(self, out: Out) -> None:
         self.node.put(out.key, self.numbers.message(out))
 
-    def end_of_stream(self) -> None:
-        """Tell the recorder how many data messages this process published, per key."""
+    def end_of_stream(self, rejected: dict[str, int] | None = None) -> None:
+        """Tell the recorder how many data messages this process published, per key, and how
+        many received payloads it rejected, per reason."""
         key = self.keys.eos(self.node.process)
-        self.node.put(key, self.numbers.end_of_stream(key))
+        self.node.put(key, self.numbers.end_of_stream(key, rejected))
 
 
 def run_lockstep(logic, box: Mailbox, outbox: Outbox, n_ticks: int,
@@ -122,7 +123,7 @@ def serve(conf: RunConfig, process: str, build, realtime, watch=None) -> int:
             realtime(logic, box, out, n_ticks, plant_eos, conf)
         if done is not None:
             done.set()
-        out.end_of_stream()
+        out.end_of_stream(dict(box.rejected))
     return 0
 
 

@@ -38,6 +38,17 @@ class Kind:
     info: str
 
 
+# physical bounds of values (anything outside is rejected): speeds and frequencies in pu,
+# powers in pu on S_b, interaction variables in pu*s
+BOUNDS: dict[str, tuple[float, float]] = {
+    "omega": (0.5, 1.5), "freq": (0.5, 1.5), "p_e": (-1e3, 1e3), "p_m": (-1e3, 1e3),
+    "valve": (-1e3, 1e3), "u": (-10.0, 10.0), "tie_export": (-1e3, 1e3), "z_c": (-1e6, 1e6),
+    "v_applied": (-1e3, 1e3), "v_up": (-1e3, 1e3), "z_r": (-1e6, 1e6), "ace": (-1e3, 1e3),
+    "v_s": (-1e3, 1e3), "z_s": (-1e6, 1e6), "load_p": (-1e4, 1e4), "res_p": (-1e4, 1e4),
+    "energy_residual": (-1e3, 1e3), "messages": (0.0, 1e12),
+}
+
+
 KINDS: dict[str, Kind] = {
     "meas": Kind("plant", {"omega": "pu speed", "p_e": "pu on S_b", "p_m": "pu", "valve": "pu"},
                  "a generator's local measurements, plant -> its generator agent"),
@@ -107,7 +118,7 @@ def encode(msg: Message) -> bytes:
     """msgpack bytes of a message (fields in a fixed order, floats as float64)."""
     fields = list(KINDS[msg.kind].fields)
     if msg.kind == "eos":
-        fields += sorted(f for f in msg.val if f.startswith("n:"))
+        fields += sorted(f for f in msg.val if f[:2] in ("n:", "r:"))
     return msgpack.packb({
         "v": SCHEMA_VERSION, "kind": msg.kind, "from": msg.sender, "seq": int(msg.seq),
         "tick": int(msg.tick), "t": float(msg.t), "ttl": float(msg.ttl),
@@ -149,11 +160,11 @@ def decode(data: bytes) -> Message:
             and obj["ttl"] > 0):
         raise MessageError("t must be finite >= 0 and ttl finite > 0")
     val = obj["val"]
-    if obj["kind"] == "eos":  # the total, plus "n:<key>" per-key counts
+    if obj["kind"] == "eos":  # the total, "n:<key>" sent and "r:<reason>" rejected counts
         extra = set(val) - set(spec.fields)
-        bad = [f for f in extra if not (isinstance(f, str) and f.startswith("n:"))]
+        bad = [f for f in extra if not (isinstance(f, str) and f[:2] in ("n:", "r:"))]
         if bad or "messages" not in val:
-            raise MessageError("eos: values are 'messages' and 'n:<key>' counts")
+            raise MessageError("eos: values are 'messages', 'n:<key>' and 'r:<reason>' counts")
         spec = Kind(spec.layer, {**spec.fields, **{f: "count" for f in sorted(extra)}}, spec.info)
     if set(val) != set(spec.fields):
         missing = sorted(set(spec.fields) - set(val))
@@ -164,6 +175,9 @@ def decode(data: bytes) -> Message:
         x = val[f]
         if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
             raise MessageError(f"{obj['kind']}: value '{f}' must be a finite number")
+        lo, hi = BOUNDS.get(f, (-math.inf, math.inf))
+        if not lo <= x <= hi:
+            raise MessageError(f"{obj['kind']}: value '{f}' out of physical bounds")
         out[f] = float(x)
     return Message(obj["kind"], obj["from"], obj["seq"], obj["tick"], float(obj["t"]),
                    float(obj["ttl"]), out)
@@ -246,3 +260,15 @@ def peek(data: bytes) -> tuple[str, str, int] | None:
     if not (isinstance(kind, str) and isinstance(sender, str) and isinstance(seq, int)):
         return None
     return kind, sender, seq
+
+
+def expected_sender(key_expr: str) -> str | None:
+    """The only process allowed to publish on a key (None: any, e.g. fate records)."""
+    parts = key_expr.split("/")
+    if len(parts) < 5 or parts[0] != ROOT:
+        return None
+    layer, ident = parts[2], parts[3]
+    if layer in ("gen", "area"):
+        return f"{layer}/{ident}"
+    return {"plant": "plant", "system": "coordinator", "coordinator": "coordinator",
+            "recorder": "recorder", "replay": "replay"}.get(layer)
