@@ -21,7 +21,7 @@ from wire.transport import Node
 
 def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
     case = load_case(conf.case, conf.scenario)
-    with Node(conf.endpoint, conf.run_id, "plant") as node:
+    with Node(conf.endpoint, conf.run_id, "plant", auth_key=conf.auth_key) as node:
         out = Outbox(node, conf)
         logic = PlantLogic(case, out.keys)
         n_ticks = round((conf.duration or case.scenario.duration_s) / logic.tick)

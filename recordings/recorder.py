@@ -81,7 +81,7 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
     announced: dict[str, int] = {}
     rejected: Counter[str] = Counter()
     try:
-        with Node(conf.endpoint, conf.run_id, "recorder") as node:
+        with Node(conf.endpoint, conf.run_id, "recorder", auth_key=conf.auth_key) as node:
             q = node.subscribe(f"eagc/{conf.run_id}/**")
             node.announce()
             drain_deadline = None

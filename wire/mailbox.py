@@ -11,6 +11,7 @@ import queue
 import time
 from collections import Counter
 
+from wire.auth import check
 from wire.protocol import Message, MessageError, decode, expected_sender
 from wire.transport import Received
 
@@ -20,8 +21,9 @@ class WaitTimeoutError(RuntimeError):
 
 
 class Mailbox:
-    def __init__(self, q: queue.Queue, timeout_s: float = 30.0):
+    def __init__(self, q: queue.Queue, timeout_s: float = 30.0, auth_key: str | None = None):
         self.q = q
+        self.auth_key = auth_key  # with a key, unsigned and forged payloads are rejected
         self.timeout_s = timeout_s
         self._box: dict[tuple[str, int], Message] = {}
         self._latest: dict[str, Message] = {}
@@ -44,6 +46,11 @@ class Mailbox:
             pass
 
     def _file(self, item: Received) -> None:
+        if self.auth_key is not None:
+            bad = check(self.auth_key, item.key, item.payload, item.attachment)
+            if bad is not None:
+                self.rejected[bad] += 1
+                return
         try:
             msg = decode(item.payload)
         except MessageError as exc:

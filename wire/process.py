@@ -96,11 +96,11 @@ def run_lockstep(logic, box: Mailbox, outbox: Outbox, n_ticks: int,
 
 
 def subscribe_inputs(node: Node, keys: list[str], timeout_s: float) -> Mailbox:
-    """One queue for all of a process's inputs, and its mailbox."""
+    """One queue for all of a process's inputs, and its mailbox (authenticating if the run is)."""
     q: queue.Queue = queue.Queue()
     for key in keys:
         node.subscribe(key, q)
-    return Mailbox(q, timeout_s)
+    return Mailbox(q, timeout_s, node.auth_key)
 
 
 def serve(conf: RunConfig, process: str, build, realtime, watch=None) -> int:
@@ -110,7 +110,7 @@ def serve(conf: RunConfig, process: str, build, realtime, watch=None) -> int:
     is the real-time loop; ``watch(node, logic)`` may start a watcher before the token is declared
     and return an event set when the loop is done. Lock-step runs ``run_lockstep``.
     """
-    with Node(conf.endpoint, conf.run_id, process) as node:
+    with Node(conf.endpoint, conf.run_id, process, auth_key=conf.auth_key) as node:
         out = Outbox(node, conf)
         logic, n_ticks = build(out.keys)
         plant_eos = out.keys.eos("plant")

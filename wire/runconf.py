@@ -26,6 +26,7 @@ class RunConfig:
     # (None: the scenario's impairment_seed)
     impairments: tuple = ()
     seed: int | None = None
+    auth_key: str | None = None  # HMAC-SHA256 key (hex) of an authenticated run
 
 
 def process_names(gen_ids: list, area_ids: list) -> list[str]:

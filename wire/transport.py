@@ -10,6 +10,7 @@ Subscriptions deliver into a ``queue.Queue`` (a control loop reads it in its own
 from __future__ import annotations
 
 import json
+import os
 import queue
 import socket
 import time
@@ -18,6 +19,7 @@ from typing import Any
 
 import zenoh
 
+from wire.auth import tag
 from wire.protocol import ROOT, Message, check_id, encode
 
 _SESSION_TIMEOUT_S = 10.0
@@ -32,8 +34,10 @@ def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
 
 def session_config(connect: list[str] | None = None, listen: list[str] | None = None,
                    mode: str = "peer") -> zenoh.Config:
-    """Zenoh configuration: explicit endpoints only, no multicast scouting."""
-    conf = zenoh.Config()
+    """Zenoh configuration: explicit endpoints only, no multicast scouting. With
+    ``EAGC_ZENOH_CONFIG`` set, that file (TLS certificates, access control...) is the base."""
+    base = os.environ.get("EAGC_ZENOH_CONFIG")
+    conf = zenoh.Config.from_file(base) if base else zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     if connect:
@@ -61,14 +65,17 @@ class Received:
     payload: bytes
     sent_ns: int  # sender's Zenoh timestamp
     recv_ns: int  # local receive time (time.time_ns)
+    attachment: bytes | None = None  # the HMAC tag when the run is authenticated
 
 
 class Node:
     """One process's Zenoh session with its publishers, subscriptions and liveliness token."""
 
-    def __init__(self, endpoint: str, run_id: str, process: str, mode: str = "peer"):
+    def __init__(self, endpoint: str, run_id: str, process: str, mode: str = "peer",
+                 auth_key: str | None = None):
         self.run_id = check_id("run id", run_id)
         self.process = process
+        self.auth_key = auth_key  # sign every put with HMAC-SHA256 (wire.auth)
         self.session = zenoh.open(session_config(connect=[endpoint], mode=mode))
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs: list[Any] = []
@@ -115,7 +122,8 @@ class Node:
                 key, congestion_control=zenoh.CongestionControl.BLOCK, express=False,
                 reliability=zenoh.Reliability.RELIABLE)
             self._pubs[key] = pub
-        pub.put(data, timestamp=self.session.new_timestamp())
+        attachment = tag(self.auth_key, key, data) if self.auth_key else None
+        pub.put(data, timestamp=self.session.new_timestamp(), attachment=attachment)
         self.sent += 1
 
     # receiving ------------------------------------------------------------------------
@@ -124,8 +132,9 @@ class Node:
         q = q if q is not None else queue.Queue()
 
         def on_sample(sample: zenoh.Sample) -> None:
+            att = sample.attachment
             q.put(Received(str(sample.key_expr), sample.payload.to_bytes(), timestamp_ns(sample),
-                           time.time_ns()))
+                           time.time_ns(), None if att is None else att.to_bytes()))
 
         self._subs.append(self.session.declare_subscriber(key_expr, on_sample))
         return q

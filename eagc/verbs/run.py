@@ -33,6 +33,8 @@ def add_run_arguments(p: argparse.ArgumentParser, need_id: bool = False) -> None
     p.add_argument("--connect", required=need_id, default=None, metavar="tcp/HOST:PORT",
                    help="join this Zenoh router instead of starting one")
     add_impairment_arguments(p)
+    p.add_argument("--auth-key-file", type=Path, default=None, metavar="FILE",
+                   help="authenticate every message with the HMAC-SHA256 key (hex) in FILE")
 
 
 def add_impairment_arguments(p: argparse.ArgumentParser) -> None:
@@ -70,6 +72,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=None,
                    help="output directory (default runs/CASE_CONTROL_CLOCK)")
     p.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
+    p.add_argument("--auth", action="store_true",
+                   help="authenticate every message with a new per-run HMAC-SHA256 key")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -93,7 +97,25 @@ def config_from_args(args: argparse.Namespace, solve_operating_point: bool = Tru
     rules, seed = impairment_args(args)
     conf = default_config(args.case, args.control, args.clock, args.speed, args.duration,
                           args.scenario, args.run_id, args.connect, solve_operating_point)
-    return replace(conf, impairments=rules, seed=seed)
+    return replace(conf, impairments=rules, seed=seed, auth_key=auth_key_of(args))
+
+
+def auth_key_of(args: argparse.Namespace) -> str | None:
+    """The run's HMAC key: from --auth-key-file, a new one with ``eagc run --auth``, or none."""
+    from wire.auth import new_key
+
+    path = getattr(args, "auth_key_file", None)
+    if path is not None:
+        try:
+            text = path.read_text().strip()
+            bytes.fromhex(text)
+        except (OSError, ValueError):
+            raise UsageError(f"--auth-key-file {path}: needs a hex key (e.g. from "
+                             "'python -c \"import secrets; print(secrets.token_hex(32))\"')") from None
+        if len(text) < 32:
+            raise UsageError(f"--auth-key-file {path}: the key must have at least 16 bytes")
+        return text
+    return new_key() if getattr(args, "auth", False) else None
 
 
 def main(args: argparse.Namespace) -> int:
