@@ -19,3 +19,16 @@ def run(case: str, control: str, duration: float = 60.0) -> SimulationResult:
 def closed_loop():
     """``closed_loop(case, control, duration=60)`` -> cached SimulationResult."""
     return run
+
+
+def payloads_by_channel(path, prefix: str = "", skip_eos: bool = False) -> dict[str, list[bytes]]:
+    """Recorded payloads per channel (key), in order; optionally only keys under ``prefix``."""
+    from collections import defaultdict
+
+    from recordings.mcapio import iter_messages
+
+    out: dict[str, list[bytes]] = defaultdict(list)
+    for key, data, *_ in iter_messages(path):
+        if key.startswith(prefix) and not (skip_eos and key.endswith("/eos")):
+            out[key].append(data)
+    return out

@@ -5,10 +5,10 @@ from __future__ import annotations
 import queue
 import subprocess
 import sys
-from collections import defaultdict
+
+from conftest import payloads_by_channel
 
 from eagc.inprocess import record_in_process
-from recordings.mcapio import iter_messages
 from recordings.report import load_run, run_summary
 from topology import load_case
 from wire.auth import new_key, tag
@@ -62,13 +62,8 @@ def test_authenticated_run_rejects_unsigned_and_forged(tmp_path):
     clean = tmp_path / "clean.mcap"
     record_in_process(load_case("five_bus"), "eagc", clean, 6.0, run_id="au")
 
-    def outputs(path):
-        out = defaultdict(list)
-        for k, data, *_ in iter_messages(path):
-            if k.startswith("eagc/au/gen/") and not k.endswith("/eos"):
-                out[k].append(data)
-        return out
-    a, b = outputs(tmp_path / "run" / "run.mcap"), outputs(clean)
+    a = payloads_by_channel(tmp_path / "run" / "run.mcap", "eagc/au/gen/", skip_eos=True)
+    b = payloads_by_channel(clean, "eagc/au/gen/", skip_eos=True)
     assert set(a) == set(b) and all(a[k] == b[k] for k in a)
 
 

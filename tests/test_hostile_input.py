@@ -8,14 +8,13 @@ import random
 import subprocess
 import sys
 import time
-from collections import defaultdict
 
 import msgpack
+from conftest import payloads_by_channel
 from hypothesis import given
 from hypothesis import strategies as st
 
 from eagc.inprocess import record_in_process
-from recordings.mcapio import iter_messages
 from recordings.report import load_run, run_summary
 from topology import load_case
 from wire.mailbox import Mailbox
@@ -99,11 +98,6 @@ def test_running_agent_survives_10000_hostile_messages(tmp_path):
     clean = tmp_path / "clean.mcap"
     record_in_process(load_case("five_bus"), "eagc", clean, float(duration), run_id="hostile")
 
-    def outputs(path):
-        out = defaultdict(list)
-        for key, data, *_ in iter_messages(path):
-            if key.startswith("eagc/hostile/gen/G1/") and not key.endswith("/eos"):
-                out[key].append(data)
-        return out
-    a, b = outputs(tmp_path / "run" / "run.mcap"), outputs(clean)
+    a = payloads_by_channel(tmp_path / "run" / "run.mcap", "eagc/hostile/gen/G1/", skip_eos=True)
+    b = payloads_by_channel(clean, "eagc/hostile/gen/G1/", skip_eos=True)
     assert set(a) == set(b) and all(a[k] == b[k] for k in a)

@@ -6,10 +6,10 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
-from collections import defaultdict
 
 import numpy as np
 import pytest
+from conftest import payloads_by_channel
 from scipy import stats
 
 from eagc.inprocess import record_in_process
@@ -24,10 +24,7 @@ LOSS30 = {"keys": list(COMMUNICATION_KEYS), "loss": 0.3}
 
 
 def channels(path):
-    out = defaultdict(list)
-    for key, data, *_ in iter_messages(path):
-        out[key].append(data)
-    return out
+    return payloads_by_channel(path)
 
 
 def fates(path):
