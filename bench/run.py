@@ -64,7 +64,7 @@ def scipy_radau(case_name: str, duration: float) -> float:
 
 def distributed(case_name: str, control: str, duration: float, repeat: int) -> dict:
     """`eagc run` lock-step with every process separate: total wall and loop wall (from MCAP)."""
-    from recordings.trajectory import read_messages
+    from recordings.mcapio import iter_messages
 
     best: dict = {}
     for _ in range(repeat):
@@ -73,7 +73,7 @@ def distributed(case_name: str, control: str, duration: float, repeat: int) -> d
             subprocess.run([sys.executable, "-m", "eagc.cli", "run", case_name, "--control", control,
                             "--duration", str(duration), "--out", d, "--quiet"], check=True)
             total = time.perf_counter() - t0
-            times = [lt for _, _, lt, _ in read_messages(Path(d) / "run.mcap")]
+            times = [lt for _, _, lt, *_ in iter_messages(Path(d) / "run.mcap")]
             loop = (max(times) - min(times)) / 1e9
             if not best or total < best["wall_s"]:
                 best = {"wall_s": round(total, 3), "loop_s": round(loop, 3),

@@ -16,6 +16,7 @@ import numpy as np
 
 from eagc.controllers import CONTROL_MODES
 from eagc.metrics import cps1, traffic
+from plant_sim.layout import Layout
 from recordings.report import LoadedRun, load_run, run_summary
 from topology.case import Case
 
@@ -65,7 +66,7 @@ def table_row(case: Case, run: LoadedRun, summary: dict[str, Any]) -> dict[str, 
 
     tr = traffic(run.messages, run.duration_s)
     n_needed, bytes_needed = needed_traffic(summary["control"], run.messages, periods_of(case))
-    n_states = len(_state_count(case))
+    n_states = Layout.of(case).n
     central_bps = n_states * 8 / dt  # every state, float64, every tick, to one place
     return {
         "freq_dev_final_mhz": {g: 1e3 * v for g, v in summary["freq_dev_final_hz"].items()},
@@ -80,12 +81,6 @@ def table_row(case: Case, run: LoadedRun, summary: dict[str, Any]) -> dict[str, 
         "control_bytes_per_s": bytes_needed / run.duration_s,
         "centralized_bytes_per_s": float(central_bps),
     }
-
-
-def _state_count(case: Case) -> range:
-    from plant_sim.layout import Layout
-
-    return range(Layout.of(case).n)
 
 
 def markdown_table(case: Case, rows: dict[str, dict[str, Any]]) -> str:

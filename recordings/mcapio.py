@@ -6,6 +6,7 @@ was killed.
 from __future__ import annotations
 
 import json
+import struct
 import tomllib
 from collections import Counter
 from collections.abc import Iterator
@@ -121,15 +122,9 @@ def open_recording(path: Path) -> Recording:
                              stats.message_end_time, meta, atts, header.profile, header.library)
     except RecordingError:
         raise
-    except (McapError, EOFError, ValueError, OSError, struct_error()) as exc:
+    except (McapError, EOFError, ValueError, OSError, struct.error) as exc:
         raise RecordingError(f"{path}: truncated or corrupt MCAP ({type(exc).__name__}: {exc}); "
                              "try 'eagc recover'") from None
-
-
-def struct_error() -> type[Exception]:
-    import struct
-
-    return struct.error
 
 
 def iter_messages(path: Path) -> Iterator[tuple[str, bytes, int, int, int]]:
@@ -142,7 +137,7 @@ def iter_messages(path: Path) -> Iterator[tuple[str, bytes, int, int, int]]:
             for _, channel, message in reader.iter_messages(log_time_order=True):
                 yield (channel.topic, message.data, message.log_time, message.publish_time,
                        message.sequence)
-    except (McapError, EOFError, ValueError, OSError, struct_error()) as exc:
+    except (McapError, EOFError, ValueError, OSError, struct.error) as exc:
         raise RecordingError(f"{path}: truncated or corrupt MCAP ({type(exc).__name__}: {exc}); "
                              "try 'eagc recover'") from None
 

@@ -7,23 +7,13 @@ holds them; z_c, which generators send at the area period, is exact at area tick
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
-from pathlib import Path
+from collections.abc import Iterable
 
 import numpy as np
-from mcap.reader import make_reader
 
 from agents.params import natural_bias
 from topology.case import Case
 from wire.protocol import Message, MessageError, decode
-
-
-def read_messages(path: Path) -> Iterator[tuple[str, bytes, int, int]]:
-    """(key, payload, log_time, publish_time) of every message of an MCAP file, in log order."""
-    with open(path, "rb") as fh:
-        reader = make_reader(fh)
-        for _, channel, message in reader.iter_messages(log_time_order=True):
-            yield channel.topic, message.data, message.log_time, message.publish_time
 
 
 def trajectories(case: Case, messages: Iterable[tuple[str, bytes]]) -> dict[str, np.ndarray]:

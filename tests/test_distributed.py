@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from eagc.simulate import simulate
-from recordings.trajectory import read_messages, trajectories
+from recordings.mcapio import iter_messages
+from recordings.trajectory import trajectories
 from topology import load_case
 from wire.transport import free_tcp_endpoint, open_router
 
@@ -29,7 +30,7 @@ def eagc_run(*args, timeout=240):
 
 
 def recorded(path: Path):
-    return [(k, d) for k, d, _, _ in read_messages(path)]
+    return [(k, d) for k, d, *_ in iter_messages(path)]
 
 
 def per_channel(messages, run_id: str):
