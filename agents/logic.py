@@ -4,18 +4,31 @@
 (None: the agent does not act at k); ``step(k, msgs)`` consumes them and returns the
 messages to send. The live process (agents/process.py) and ``eagc verify`` drive the same
 objects; in real time the shell passes the newest messages it has instead.
+
+Degraded modes (docs/protocol.md): an input older than its time to live is stale. A stale
+upper-layer command decays to zero with ``stale_decay_s`` and the generator holds its z_c
+(no integrator wind-up while no area acts on it); a generator whose z_c is stale is not
+live, and the area LQR is re-solved over the live ones. ``resume`` re-synchronises
+a restarted agent from the last message it published (held by its upper neighbour).
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
-from agents.area import AgcState, AreaState, agc_step, area_step
-from agents.component import ComponentParams, component_step, initial_component_state
+from agents.area import AgcState, AreaParams, AreaState, agc_step, area_params, area_step
+from agents.component import (
+    ComponentParams,
+    ComponentState,
+    component_step,
+    initial_component_state,
+)
 from agents.params import AgentParams, Periods
 from topology.case import Case
 from wire.outputs import Out
-from wire.protocol import Keys, Message
+from wire.protocol import Keys, Message, stale
 
 
 class GenLogic:
@@ -34,9 +47,21 @@ class GenLogic:
         self.area_id = str(case.areas.ids[case.gens.area[i]])
         self.meas_key = keys.meas(gen_id)
         self.cmd_key = keys.cmd(self.area_id, gen_id)
+        # a restarted agent re-synchronises from its last z_c, which its area holds
+        self.resync_key, self.resync_from = keys.zc(gen_id), f"area/{self.area_id}"
         self.state = initial_component_state(1)
         self.v_up = 0.0
+        self.cmd: Message | None = None  # last usable area command
         self.p_e = float(self.own.p_ref[0])  # held when no measurement is usable
+        self._resync_lowpass = False
+
+    def resume(self, last_zc: Message | None) -> None:
+        """Restarted: take z_c from the last z_c this agent published (None: start at 0).
+        Nothing was applied while it was gone, and the washout starts at rest on the first
+        measurement, so the restart adds no step of its own."""
+        z = 0.0 if last_zc is None else last_zc.val["z_c"]
+        self.state = ComponentState(np.zeros(1), np.array([z]), np.zeros(1))
+        self._resync_lowpass = True
 
     def inputs(self) -> list[str]:
         return [self.meas_key, self.cmd_key]
@@ -46,17 +71,29 @@ class GenLogic:
         return [(self.meas_key, k)] + ([(self.cmd_key, due)] if due is not None else [])
 
     def step(self, k: int, msgs: dict[str, Message]) -> list[Out]:
-        if self.cmd_key in msgs:
-            self.v_up = msgs[self.cmd_key].val["v_up"]
+        tick, per = self.per.tick, self.per
+        self.cmd = msgs.get(self.cmd_key, self.cmd)
+        supervised = self.cmd is not None and not stale(self.cmd, k * tick)
+        if supervised:
+            self.v_up = self.cmd.val["v_up"]
+        else:  # no usable command from the area: let the last one fade out
+            self.v_up *= per.decay(1)
         if self.meas_key in msgs:
             self.p_e = msgs[self.meas_key].val["p_e"]
         p_e = np.array([self.p_e])
+        if self._resync_lowpass:
+            self.state = dataclasses.replace(self.state, p_e_lowpass=p_e - self.own.p_ref)
+            self._resync_lowpass = False
+        before = self.state
         self.state, u = component_step(self.own, self.state, p_e, np.array([self.v_up]),
                                        local_control=self.control == "eagc")
-        tick, per = self.per.tick, self.per
-        out = [Out(self.keys.u(self.gen_id), "u", k, k * tick, 2 * tick, {"u": u[0]})]
+        if not supervised and k > 0:
+            # nobody acts on z_c while the area is gone: hold it (no wind-up to release
+            # on the area's return); its last value is what the area knows
+            self.state = dataclasses.replace(self.state, z_c=before.z_c)
+        out = [Out(self.keys.u(self.gen_id), "u", k, k * tick, per.ttl(1), {"u": u[0]})]
         if per.is_area_tick(k):  # the area reads z_c at its own period only
-            out.append(Out(self.keys.zc(self.gen_id), "zc", k, k * tick, per.area * tick * 2,
+            out.append(Out(self.keys.zc(self.gen_id), "zc", k, k * tick, per.ttl(per.area),
                            {"z_c": self.state.z_c[0], "v_applied": self.state.v_applied[0]}))
         return out
 
@@ -75,13 +112,50 @@ class AreaLogic:
         self.area_prm, self.agc_prm = prm.area[a], prm.agc[a]
         self.bias = float(prm.natural_bias[a])
         self.tie_key, self.us_key = keys.tie(area_id), keys.us(area_id)
+        self.resync_key, self.resync_from = keys.zr(area_id), "coordinator"
         self.zc_keys = [keys.zc(g) for g in self.gens]
         self.st, self.agc_st = AreaState(0.0, 0.0), AgcState(0.0, 0.0)
         self.v_up = np.zeros(len(self.gens))
         self.v_s = 0.0
         self.us_taken: int | None = None  # tick of the last coordinator command taken
+        self.us: Message | None = None  # last usable coordinator command
         self.z_c = np.zeros(len(self.gens))  # last usable z_c of each generator (held)
+        self.zc_at = np.full(len(self.gens), -np.inf)  # its time and time to live, s
+        self.zc_ttl = np.zeros(len(self.gens))
         self.tie = (self.area_prm.tie_schedule, 1.0)  # last usable (export, freq)
+        self._q = float(case.areas.Q_area[a])
+        self._R = case.gens.R[prm.area_gens[a]]
+        self._by_live: dict[tuple[bool, ...], tuple[AreaParams, np.ndarray]] = {}
+
+    def resume(self, last_zr: Message | None) -> None:
+        """Restarted: the tie-line and ACE integrals from the last z_r this agent published
+        (None: start at 0); the z_c come fresh from the generators."""
+        if last_zr is not None:
+            v = last_zr.val
+            self.st = AreaState(v["tie_integral"], v["z_r"])
+            self.agc_st = AgcState(v["agc_integral"], v["ace"])
+
+    def live(self, now: float) -> np.ndarray:
+        """Which generators sent a z_c that is still within its time to live."""
+        return now - self.zc_at <= self.zc_ttl + 1e-9
+
+    def _params_for(self, live: np.ndarray) -> tuple[AreaParams, np.ndarray]:
+        """Area LQR and AGC participation over the live generators (eq. 12 re-solved)."""
+        if live.all():
+            return self.area_prm, self.agc_prm.participation
+        key = tuple(bool(x) for x in live)
+        if key not in self._by_live:
+            gain, share = np.zeros(len(live)), np.zeros(len(live))
+            part = np.zeros(len(live))
+            if live.any():
+                sub = area_params(self.area_prm.period, self.area_prm.tie_schedule, self._q,
+                                  self._R[live])
+                gain[live], share[live] = sub.gain, sub.share
+                p = self.agc_prm.participation[live]
+                part[live] = p / p.sum()
+            self._by_live[key] = (dataclasses.replace(self.area_prm, gain=gain, share=share),
+                                  part)
+        return self._by_live[key]
 
     def inputs(self) -> list[str]:
         return [self.tie_key, self.us_key, *self.zc_keys]
@@ -100,27 +174,36 @@ class AreaLogic:
 
     def step(self, k: int, msgs: dict[str, Message]) -> list[Out]:
         per, tick = self.per, self.per.tick
+        now = k * tick
         if self.tie_key in msgs:
             self.tie = (msgs[self.tie_key].val["tie_export"], msgs[self.tie_key].val["freq"])
         tie_export, freq = self.tie
         out: list[Out] = []
-        if per.is_area_tick(k) and (due := per.system_command_due(k)) is not None:
-            self.us_taken = due
-        if self.us_key in msgs:
-            self.v_s = msgs[self.us_key].val["v_s"]
+        for j, key in enumerate(self.zc_keys):
+            if key in msgs:
+                m = msgs[key]
+                self.z_c[j], self.zc_at[j], self.zc_ttl[j] = m.val["z_c"], m.t, m.ttl
+        prm, participation = self._params_for(self.live(now))
         if per.is_area_tick(k):
-            for j, key in enumerate(self.zc_keys):
-                if key in msgs:
-                    self.z_c[j] = msgs[key].val["z_c"]
-            self.st, cmd = area_step(self.area_prm, self.st, self.z_c.copy(), tie_export, self.v_s)
+            if (due := per.system_command_due(k)) is not None:
+                self.us_taken = due
+            self.us = msgs.get(self.us_key, self.us)
+            if self.us is not None and not stale(self.us, now):
+                self.v_s = self.us.val["v_s"]
+            else:  # no usable coordinator command: carry on with area-level control
+                self.v_s *= per.decay(per.area)
+            self.st, cmd = area_step(prm, self.st, self.z_c.copy(), tie_export, self.v_s)
             if self.control == "eagc":
                 self.v_up = cmd
-            ace = tie_export - self.area_prm.tie_schedule + self.bias * (freq - 1.0)
-            out.append(Out(self.keys.zr(self.area_id), "zr", k, k * tick, per.system * tick * 2,
-                           {"z_r": self.st.z_r, "ace": ace}))
+            ace = tie_export - prm.tie_schedule + self.bias * (freq - 1.0)
+            out.append(Out(self.keys.zr(self.area_id), "zr", k, now, per.ttl(per.system),
+                           {"z_r": self.st.z_r, "ace": ace, "tie_integral": self.st.tie_integral,
+                            "agc_integral": self.agc_st.integral}))
         if self.control == "agc" and per.is_agc_tick(k):
-            self.agc_st, self.v_up = agc_step(self.agc_prm, self.agc_st, tie_export, freq)
+            agc = dataclasses.replace(self.agc_prm, participation=participation) \
+                if participation is not self.agc_prm.participation else self.agc_prm
+            self.agc_st, self.v_up = agc_step(agc, self.agc_st, tie_export, freq)
         for j, g in enumerate(self.gens):
-            out.append(Out(self.keys.cmd(self.area_id, g), "cmd", k, k * tick,
-                           per.area * tick * 2, {"v_up": self.v_up[j]}))
+            out.append(Out(self.keys.cmd(self.area_id, g), "cmd", k, now, per.ttl(per.area),
+                           {"v_up": self.v_up[j]}))
         return out

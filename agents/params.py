@@ -8,6 +8,7 @@ a process must hold before it may compute a tick (lock-step semantics, docs/prot
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +28,16 @@ class Periods:
     area: int
     system: int
     agc: int
+    stale: int = 5  # time to live of a message, in periods of the layer that uses it
+    decay_s: float = 1.0  # time constant of a stale command's decay to zero, s
+
+    def ttl(self, period: int) -> float:
+        """Time to live (s) of a message used every ``period`` base ticks."""
+        return self.stale * period * self.tick
+
+    def decay(self, period: int) -> float:
+        """Factor on a stale command per ``period`` base ticks: exp(-T / stale_decay_s)."""
+        return math.exp(-period * self.tick / self.decay_s)
 
     def n_ticks(self, duration: float) -> int:
         return round(duration / self.tick)
@@ -77,7 +88,8 @@ def periods_of(case: Case) -> Periods:
     ctl = case.control
     tick = float(ctl["component_period_s"])
     return Periods(tick, round(ctl["area_period_s"] / tick), round(ctl["system_period_s"] / tick),
-                   round(ctl["agc_period_s"] / tick))
+                   round(ctl["agc_period_s"] / tick), int(ctl["stale_periods"]),
+                   float(ctl["stale_decay_s"]))
 
 
 def component_params(case: Case, p_ref: np.ndarray) -> ComponentParams:

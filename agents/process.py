@@ -17,8 +17,9 @@ from agents.logic import AreaLogic, GenLogic
 from agents.params import build_agent_params, component_params, periods_of
 from topology import load_case
 from topology.case import Case
+from wire.faults import FaultPlan
 from wire.mailbox import Mailbox
-from wire.process import Outbox, serve
+from wire.process import Outbox, realtime_fault, send_fates, serve
 from wire.protocol import Keys, Message, MessageError, decode
 from wire.runconf import RunConfig
 from wire.transport import Node
@@ -68,40 +69,47 @@ def make_area_logic(conf: RunConfig, keys: Keys, area_id: str) -> tuple[AreaLogi
     return AreaLogic(case, prm, conf.control, keys, area_id), n_ticks
 
 
-def gen_main(conf: RunConfig, gen_id: str) -> int:
+def gen_main(conf: RunConfig, gen_id: str, resume: int | None = None) -> int:
     return serve(conf, f"gen/{gen_id}", lambda keys: make_gen_logic(conf, keys, gen_id),
-                 _gen_realtime)
+                 _gen_realtime, resume=resume)
 
 
 def _gen_realtime(logic: GenLogic, box: Mailbox, out: Outbox, n_ticks: int,
-                  plant_eos: str, conf: RunConfig) -> None:
-    k = -1
+                  plant_eos: str, conf: RunConfig, plan: FaultPlan, start: int) -> None:
+    k = start - 1
     while (meas := _next_trigger(box, logic.meas_key, k, n_ticks, plant_eos)) is not None:
         k = meas.tick
+        realtime_fault(plan, out.node.process, k, start)
+        box.now = meas.t
         msgs = {logic.meas_key: meas}
         if (cmd := box.latest(logic.cmd_key)) is not None:
             msgs[logic.cmd_key] = cmd
         box.forget_before(k)
+        send_fates(box, out, k)
         for o in logic.step(k, msgs):
             out.send(o)
 
 
-def area_main(conf: RunConfig, area_id: str) -> int:
+def area_main(conf: RunConfig, area_id: str, resume: int | None = None) -> int:
     return serve(conf, f"area/{area_id}", lambda keys: make_area_logic(conf, keys, area_id),
                  _area_realtime,
-                 watch=lambda node, logic: _watch_generators(node, area_id, logic.gens))
+                 watch=lambda node, logic: _watch_generators(node, area_id, logic.gens),
+                 resume=resume)
 
 
 def _area_realtime(logic: AreaLogic, box: Mailbox, out: Outbox, n_ticks: int,
-                   plant_eos: str, conf: RunConfig) -> None:
-    k = -1
+                   plant_eos: str, conf: RunConfig, plan: FaultPlan, start: int) -> None:
+    k = start - 1
     while (tie := _next_trigger(box, logic.tie_key, k, n_ticks, plant_eos)) is not None:
         k = tie.tick
+        realtime_fault(plan, out.node.process, k, start)
         if logic.needs(k) is None:
             continue
+        box.now = tie.t
         msgs = {key: m for key in logic.inputs() if (m := box.latest(key))}
         msgs[logic.tie_key] = tie
         box.forget_before(k)
+        send_fates(box, out, k)
         for o in logic.step(k, msgs):
             out.send(o)
 

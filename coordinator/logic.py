@@ -5,20 +5,43 @@ from __future__ import annotations
 import numpy as np
 
 from agents.params import Periods
-from coordinator.system import SystemParams, system_step
+from coordinator.system import SystemParams, system_params, system_step
 from topology.case import Case
 from wire.outputs import Out
-from wire.protocol import Keys, Message
+from wire.protocol import Keys, Message, stale
 
 
 class CoordinatorLogic:
-    """z_s = sum of z_r (eq. 9) and the system LQR (eq. 13) on every system tick."""
+    """z_s = sum of z_r (eq. 9) and the system LQR (eq. 13) on every system tick.
+
+    An area whose z_r is older than its time to live is not live: z_s sums the live areas
+    and the system LQR is re-solved over them (a dead area gets v_s = 0). The coordinator
+    holds no state of its own, so a restarted one needs no re-synchronisation.
+    """
 
     def __init__(self, case: Case, prm: SystemParams, periods: Periods, control: str, keys: Keys):
         self.areas = [str(a) for a in case.areas.ids]
         self.prm, self.per, self.control, self.keys = prm, periods, control, keys
         self.zr_keys = [keys.zr(a) for a in self.areas]
         self.z_r = np.zeros(len(self.areas))  # last usable z_r of each area (held)
+        self.zr_msg: list[Message | None] = [None] * len(self.areas)
+        self._R = np.asarray(case.areas.R_system, float)
+        self._q = float(case.control["eagc"]["Q_system"])
+        self._by_live: dict[tuple[bool, ...], SystemParams] = {}
+
+    def resume(self, last: Message | None) -> None:
+        """Restarted: nothing to restore (z_s is recomputed from the areas' z_r)."""
+
+    def _params_for(self, live: np.ndarray) -> SystemParams:
+        if live.all():
+            return self.prm
+        key = tuple(bool(x) for x in live)
+        if key not in self._by_live:
+            gain = np.zeros(len(live))
+            if live.any():
+                gain[live] = system_params(self.prm.period, self._q, self._R[live]).gain
+            self._by_live[key] = SystemParams(self.prm.period, gain)
+        return self._by_live[key]
 
     def inputs(self) -> list[str]:
         return list(self.zr_keys)
@@ -29,12 +52,16 @@ class CoordinatorLogic:
         return [(key, k) for key in self.zr_keys]
 
     def step(self, k: int, msgs: dict[str, Message]) -> list[Out]:
+        now = k * self.per.tick
         for j, key in enumerate(self.zr_keys):
             if key in msgs:
+                self.zr_msg[j] = msgs[key]
                 self.z_r[j] = msgs[key].val["z_r"]
-        z_s, v_s = system_step(self.prm, self.z_r.copy())
+        live = np.array([m is not None and not stale(m, now) for m in self.zr_msg])
+        # z_s over the live areas; the gains are zero for the others
+        z_s, v_s = system_step(self._params_for(live), self.z_r[live])
         if self.control != "eagc":
             v_s = np.zeros(len(self.areas))
         tick = self.per.tick
-        return [Out(self.keys.us(a), "us", k, k * tick, self.per.system * tick * 2,
+        return [Out(self.keys.us(a), "us", k, k * tick, self.per.ttl(self.per.system),
                     {"v_s": v_s[j], "z_s": z_s}) for j, a in enumerate(self.areas)]

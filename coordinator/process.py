@@ -13,8 +13,9 @@ from agents.params import periods_of
 from coordinator.logic import CoordinatorLogic
 from coordinator.system import system_params
 from topology import load_case
+from wire.faults import FaultPlan
 from wire.mailbox import Mailbox
-from wire.process import Outbox, serve
+from wire.process import Outbox, realtime_fault, send_fates, serve
 from wire.runconf import RunConfig
 
 
@@ -27,17 +28,21 @@ def make_logic(conf: RunConfig, keys) -> tuple[CoordinatorLogic, int]:
     return logic, per.n_ticks(conf.duration or case.scenario.duration_s)
 
 
-def main(conf: RunConfig) -> int:
-    return serve(conf, "coordinator", lambda keys: make_logic(conf, keys), _realtime)
+def main(conf: RunConfig, resume: int | None = None) -> int:
+    return serve(conf, "coordinator", lambda keys: make_logic(conf, keys), _realtime,
+                 resume=resume)
 
 
 def _realtime(logic: CoordinatorLogic, box: Mailbox, out: Outbox, n_ticks: int,
-              plant_eos: str, conf: RunConfig) -> None:
-    k = -1
+              plant_eos: str, conf: RunConfig, plan: FaultPlan, start: int) -> None:
+    k = start - 1
     grace = 0.5 * logic.per.tick / conf.speed
     while (k := _wait_new_system_tick(box, logic, k, n_ticks, plant_eos, grace)) is not None:
+        realtime_fault(plan, out.node.process, k, start)
+        box.now = k * logic.per.tick
         msgs = {key: m for key in logic.zr_keys if (m := box.latest(key))}
         box.forget_before(k)
+        send_fates(box, out, k)
         for o in logic.step(k, msgs):
             out.send(o)
 

@@ -71,6 +71,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if getattr(args, "scenario", None):  # a shipped scenario's name or a path, from here on a path
+            from topology.load import resolve_scenario
+
+            args.scenario = resolve_scenario(args.scenario)
         return int(args._main(args))
     except (TopologyError, UsageError, RecordingError, ImpairmentError) as exc:
         print(f"eagc {args.verb}: error: {exc}", file=sys.stderr)

@@ -5,6 +5,9 @@ as the distributed lock-step run, on the same channel layout, so one analysis pa
 (``eagc report``, ``plot``, ``export``, ``verify``) serves both.
 Order within a tick: plant measurements, generator agents, area agents, coordinator, then
 the plant takes every u(k) and integrates — one order the lock-step semantics allow.
+Process faults follow the same rules as the distributed run (wire.faults): a killed
+process sends nothing, a restarted one starts afresh with its numbering from the restart
+tick and re-synchronises from what its upper neighbour last received from it.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ from plant_sim.measure import operating_point
 from recordings.mcapio import McapSink
 from recordings.recorder import describe, git_commit, package_version
 from topology.case import Case
+from topology.load import resolve_scenario
+from wire.faults import FaultPlan
 from wire.impair import inbox_for, receive
 from wire.outputs import Numberer, Out
 from wire.protocol import Keys, Message, encode
@@ -36,6 +41,7 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
     ``impairments`` (rule tables) are added to the scenario's; ``seed`` replaces its seed.
     """
     wall0 = time.perf_counter()
+    scenario = resolve_scenario(scenario) if scenario else None
     duration = float(duration if duration is not None else case.scenario.duration_s)
     keys = Keys(run_id)
     plant = PlantLogic(case, keys)
@@ -43,17 +49,27 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
     prm = build_agent_params(case, p_ref, schedule)
     per = periods_of(case)
     comp = component_params(case, p_ref)
-    gens = {f"gen/{g}": GenLogic(case, comp, per, control, keys, str(g)) for g in case.gens.ids}
-    areas = {f"area/{a}": AreaLogic(case, prm, control, keys, str(a)) for a in case.areas.ids}
     sp = system_params(per.system * per.tick, float(case.control["eagc"]["Q_system"]),
                        case.areas.R_system)
-    coord = CoordinatorLogic(case, sp, per, control, keys)
-    names = ["plant", *gens, *areas, "coordinator"]
+    make = {f"gen/{g}": (lambda g=g: GenLogic(case, comp, per, control, keys, str(g)))
+            for g in case.gens.ids}
+    make.update({f"area/{a}": (lambda a=a: AreaLogic(case, prm, control, keys, str(a)))
+                 for a in case.areas.ids})
+    make["coordinator"] = lambda: CoordinatorLogic(case, sp, per, control, keys)
+    agents = {name: build() for name, build in make.items()}
+    names = ["plant", *agents]
     numbers = {name: Numberer(name) for name in names}
     rules = tuple(case.scenario.impairments) + tuple(impairments)
     seed = case.scenario.impairment_seed if seed is None else seed
     inboxes = {name: inbox_for(rules, seed, name, per.tick) for name in names}
     inbox: dict[tuple[str, int], Message] = {}
+    plan = FaultPlan.of(case.scenario.faults, per.tick)
+    start = dict.fromkeys(names, 0)  # tick each process's current life began
+    receivers = {}  # input key -> the processes subscribed to it
+    for name, logic in (("plant", plant), *agents.items()):
+        for key in logic.inputs():
+            receivers.setdefault(key, []).append(name)
+    held: dict[str, dict[str, Message]] = {name: {} for name in names}  # last received, per key
     sink = McapSink(path, library=f"eagc {package_version()}")
     sink.metadata("run", {"run_id": run_id, "case": case.name, "control": control,
                           "clock": "in-process", "speed": "", "duration_s": str(duration),
@@ -68,9 +84,12 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
             now = time.time_ns()
             sink.write(out.key, encode(msg), now, now, msg.seq)
             inbox[(out.key, msg.tick)] = msg
+            for r in receivers.get(out.key, ()):
+                if not plan.down(r, msg.tick):
+                    held[r][out.key] = msg
 
     def inputs_of(name: str, logic, need, k: int):
-        physical = {key: inbox.pop((key, t)) for key, t in need}
+        physical = {key: inbox.pop((key, t)) for key, t in plan.live_needs(need, start[name])}
         msgs, fates = receive(inboxes[name], physical, logic.inputs(), k,
                               lambda key: keys.fate(name, key))
         emit(name, fates)
@@ -81,13 +100,29 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
         if need is not None:
             emit(sender, logic.step(k, inputs_of(sender, logic, need, k)))
 
+    def restart(name: str, k: int) -> None:
+        """A fresh process at tick k, re-synchronised like wire.process.serve does it."""
+        logic = agents[name] = make[name]()
+        key = getattr(logic, "resync_key", None)
+        holder = getattr(logic, "resync_from", None)
+        last = None
+        if key is not None and holder is not None and not plan.down(holder, k):
+            last = held[holder].get(key)
+        logic.resume(last)
+        numbers[name] = Numberer(name, k)
+        inboxes[name] = inbox_for(rules, seed, name, per.tick)
+        start[name], held[name] = k, {}
+
     n_ticks = per.n_ticks(duration)
     try:
         for k in range(n_ticks + 1):
+            for name in plan.restarting_at(k):
+                restart(name, k)
             emit("plant", plant.measure(k))
-            for name, logic in (*gens.items(), *areas.items(), ("coordinator", coord)):
-                run(name, logic, k)
-            plant.apply(inputs_of("plant", plant, plant.needs(k), k))
+            for name in list(agents):
+                if not plan.down(name, k):
+                    run(name, agents[name], k)
+            plant.apply(inputs_of("plant", plant, plant.needs(k), k), k)
             for key in [key for key in inbox if key[1] <= k - 2 * per.system]:
                 del inbox[key]  # measurements nobody consumes at this tick
             if k < n_ticks:
@@ -95,8 +130,11 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
             if progress:
                 progress(k * per.tick, duration)
         for name, num in numbers.items():
+            if name in plan.never_back():
+                continue  # killed: no end of stream
             key = keys.eos(name)
-            msg = num.end_of_stream(key)
+            box = inboxes[name]
+            msg = num.end_of_stream(key, dict(box.rejected) if box is not None else None)
             now = time.time_ns()
             sink.write(key, encode(msg), now, now, msg.seq)
     finally:

@@ -5,7 +5,9 @@ starts the recorder, the coordinator, the area agents, the generator agents and 
 as separate processes with the ``spawn`` start method, shows progress from the plant's
 grid messages, reports a process that dies (its name and exit code, or the loss of its
 liveliness token), stops everything on Ctrl-C, and finally computes ``summary.json``
-from the recording ``run.mcap``.
+from the recording ``run.mcap``. A process the scenario faults kills itself at its fault
+time; the launcher starts it again at the restart time (in lock-step at once: it waits
+for the restart tick itself, and the plant waits for it).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from recordings.recorder import main as recorder_main
 from recordings.report import load_run, run_summary
 from topology import load_case
 from topology.case import Case
+from wire.faults import FaultPlan
 from wire.process import run_process
 from wire.protocol import Keys, decode
 from wire.runconf import RunConfig, process_names
@@ -54,6 +57,14 @@ def _targets(conf: RunConfig, case: Case, mcap_path: Path) -> list[tuple[str, tu
     return out
 
 
+def _restart_target(conf: RunConfig, name: str, resume: int) -> tuple:
+    """(entry function, args...) of a faulted process started again at tick ``resume``."""
+    if name == "coordinator":
+        return (coordinator_main, conf, resume)
+    layer, _, ident = name.partition("/")
+    return (gen_main if layer == "gen" else area_main, conf, ident, resume)
+
+
 def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
            quiet: bool = False) -> int:
     """Run every process of ``conf``; returns the exit code of the run."""
@@ -70,16 +81,20 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
             lq = node.watch_liveliness(f"eagc/{conf.run_id}/alive/**")
             gq = node.subscribe(Keys(conf.run_id).grid())
             eq = node.subscribe(f"eagc/{conf.run_id}/*/*/eos")
-            for name, (fn, *args) in _targets(conf, case, mcap_path):
+            def start(name: str, fn, *args) -> None:
                 p = ctx.Process(target=run_process, args=(name, fn, *args), name=name)
                 p.start()
                 children[name] = Child(name, p)
                 if not quiet:
                     print(f"eagc run: started {name} (pid {p.pid})", file=sys.stderr, flush=True)
+
+            for name, (fn, *args) in _targets(conf, case, mcap_path):
+                start(name, fn, *args)
             if not quiet:
                 print(f"eagc run: {len(children)} processes, run id {conf.run_id}, "
                       f"endpoint {conf.endpoint}", file=sys.stderr, flush=True)
-            status = _monitor(children, lq, gq, eq, case, duration, conf, quiet)
+            status = _monitor(children, lq, gq, eq, case, duration, conf, quiet,
+                              lambda name, k: start(name, *_restart_target(conf, name, k)))
     except KeyboardInterrupt:
         status = 130
         print("eagc run: interrupted, stopping every process", file=sys.stderr, flush=True)
@@ -102,15 +117,20 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
 
 
 def _monitor(children: dict[str, Child], lq: queue.Queue, gq: queue.Queue, eq: queue.Queue,
-             case: Case, duration: float, conf: RunConfig, quiet: bool,
+             case: Case, duration: float, conf: RunConfig, quiet: bool, restart,
              grace_s: float = 0.05) -> int:
-    """Watch exit codes, liveliness and progress until every child has ended."""
+    """Watch exit codes, liveliness and progress until every child has ended; start a faulted
+    process again when its restart is due (``restart(name, tick)``)."""
     tick = float(case.control["component_period_s"])
+    plan = FaultPlan.of(case.scenario.faults, tick)
     label = f"run {case.name} {conf.control} {conf.clock}"
     last_print, t_sim = 0.0, 0.0
     ended: set[str] = set()
     finished: set[str] = set()  # sent their end-of-stream message
     vanished: dict[str, int] = {}  # token gone at (ns), not yet explained
+    faulted: set[str] = set()  # killed by their scheduled fault
+    pending: dict[str, int] = {}  # faulted, to start again at this tick
+    restarted_ns: dict[str, int] = {}  # when a faulted process was started again
     while True:
         _drain(eq, lambda item: finished.add(decode(item.payload).sender))
         _drain(lq, lambda item: vanished.setdefault(item[0], item[2])
@@ -120,9 +140,16 @@ def _monitor(children: dict[str, Child], lq: queue.Queue, gq: queue.Queue, eq: q
                 t_sim = decode(gq.get_nowait().payload).tick * tick
         except (queue.Empty, ValueError):
             pass
+        for name, k in list(pending.items()):
+            if conf.clock == "lockstep" or t_sim >= k * tick - 1e-9:
+                del pending[name]
+                ended.discard(name)
+                restarted_ns[name] = time.time_ns()
+                restart(name, k)
         for who, t_ns in list(vanished.items()):
-            if who in finished:
-                del vanished[who]
+            if (who in finished or (who in plan.ticks and who not in faulted)
+                    or t_ns < restarted_ns.get(who, 0) or who in pending):
+                del vanished[who]  # ended, or its scheduled fault (seen by its exit code)
             elif time.time_ns() - t_ns > grace_s * 1e9:
                 children[who].proc.join(2.0)
                 code = children[who].proc.exitcode
@@ -133,11 +160,21 @@ def _monitor(children: dict[str, Child], lq: queue.Queue, gq: queue.Queue, eq: q
                 print(f"eagc run: process {who} died (exit code {code})", file=sys.stderr,
                       flush=True)
                 return 1
-        for c in children.values():
+        for c in list(children.values()):
             code = c.proc.exitcode
             if code is None or c.name in ended:
                 continue
             ended.add(c.name)
+            if code == -signal.SIGKILL and c.name in plan.ticks and c.name not in faulted:
+                faulted.add(c.name)
+                k_kill, k_back = plan.ticks[c.name]
+                again = "" if k_back is None else f", back at {k_back * tick:g} s"
+                if not quiet:
+                    print(f"eagc run: {c.name} killed at {k_kill * tick:g} s (scenario "
+                          f"fault{again})", file=sys.stderr, flush=True)
+                if k_back is not None:
+                    pending[c.name] = k_back
+                continue
             if code != 0:
                 seen_ns = vanished.get(c.name, time.time_ns())  # token loss, if that came first
                 print(f"eagc run: lost {c.name} at {seen_ns / 1e9:.6f}", file=sys.stderr,
@@ -145,7 +182,7 @@ def _monitor(children: dict[str, Child], lq: queue.Queue, gq: queue.Queue, eq: q
                 print(f"eagc run: process {c.name} died (exit code {code})", file=sys.stderr,
                       flush=True)
                 return 1
-        if len(ended) == len(children):
+        if len(ended) == len(children) and not pending:
             if not quiet:
                 print(f"{label}: {duration:6.1f}/{duration:.1f} s (100 %)", file=sys.stderr)
             return 0

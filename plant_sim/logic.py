@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from plant_sim.energy import energy_balance
@@ -9,33 +11,43 @@ from plant_sim.measure import area_measurements, generator_measurements, load_po
 from plant_sim.simulator import PlantSimulator
 from topology.case import Case
 from wire.outputs import Out
-from wire.protocol import Keys, Message
+from wire.protocol import Keys, Message, stale
 
 
 class PlantLogic:
-    """Publishes meas/tie/grid of tick k, then integrates [t_k, t_k+1] with every u(k) held."""
+    """Publishes meas/tie/grid of tick k, then integrates [t_k, t_k+1] with every u(k) held.
+
+    A generator whose last u is older than its time to live (its agent is gone) falls back
+    to primary control: its u decays to zero with ``stale_decay_s``.
+    """
 
     def __init__(self, case: Case, keys: Keys):
         self.sim = PlantSimulator(case)
-        self.tick = float(case.control["component_period_s"])
+        ctl = case.control
+        self.tick = float(ctl["component_period_s"])
+        area_ticks = round(ctl["area_period_s"] / self.tick)
+        self.ttl = ctl["stale_periods"] * self.tick  # of what is used every tick
+        self.tie_ttl = ctl["stale_periods"] * area_ticks * self.tick  # used by the area agents
+        self.decay = math.exp(-self.tick / ctl["stale_decay_s"])
         self.gens = [str(g) for g in case.gens.ids]
         self.areas = [str(a) for a in case.areas.ids]
         self.keys = keys
         self.u_keys = [keys.u(g) for g in self.gens]
         self.u = np.zeros(len(self.gens))
+        self.u_msg: list[Message | None] = [None] * len(self.gens)
 
     def inputs(self) -> list[str]:
         return list(self.u_keys)
 
     def measure(self, k: int) -> list[Out]:
-        sim, keys, t, ttl = self.sim, self.keys, k * self.tick, 2 * self.tick
+        sim, keys, t, ttl = self.sim, self.keys, k * self.tick, self.ttl
         x = sim.x
         gm = generator_measurements(sim.plant, x)
         am = area_measurements(sim.plant, x)
         out = [Out(keys.meas(g), "meas", k, t, ttl, {"omega": gm.omega[i], "p_e": gm.p_e[i],
                                                      "p_m": gm.p_m[i], "valve": gm.valve[i]})
                for i, g in enumerate(self.gens)]
-        out += [Out(keys.tie(a), "tie", k, t, ttl, {"tie_export": am.tie_export[j],
+        out += [Out(keys.tie(a), "tie", k, t, self.tie_ttl, {"tie_export": am.tie_export[j],
                                                     "freq": am.freq[j]})
                 for j, a in enumerate(self.areas)]
         # the network energy balance does not depend on u: sent before waiting for it
@@ -49,11 +61,15 @@ class PlantLogic:
     def needs(self, k: int) -> list[tuple[str, int]]:
         return [(key, k) for key in self.u_keys]
 
-    def apply(self, msgs: dict[str, Message]) -> None:
-        """Hold the u of every generator given (the others keep their last value)."""
+    def apply(self, msgs: dict[str, Message], k: int) -> None:
+        """Hold the newest u of every generator for [t_k, t_k+1); a stale one decays."""
+        now = k * self.tick
         for i, key in enumerate(self.u_keys):
-            if key in msgs:
-                self.u[i] = msgs[key].val["u"]
+            m = self.u_msg[i] = msgs.get(key, self.u_msg[i])
+            if m is not None and not stale(m, now):
+                self.u[i] = m.val["u"]
+            else:
+                self.u[i] *= self.decay
 
     def advance(self) -> None:
         self.sim.advance(self.u, self.tick)

@@ -2,9 +2,10 @@
 
 Each generator's agent gets only its own measurements (``meas``); each area's agent only its
 tie-line and frequency measurement (``tie``). Controls are applied with zero-order hold.
-Lock-step: tick k+1 is computed only when every generator's u(k) has arrived. Real time:
+Lock-step: tick k+1 is computed only when every live generator agent's u(k) has arrived;
+at the tick a faulted agent is restarted, the plant waits for it to be back. Real time:
 ticks are paced by the wall clock (``speed`` times faster), the latest u of each generator
-is applied, late or not.
+is applied, late or not. A generator whose u is stale falls back to primary control.
 """
 
 from __future__ import annotations
@@ -14,7 +15,16 @@ import time
 from plant_sim.logic import PlantLogic
 from topology import load_case
 from wire.impair import receive
-from wire.process import Outbox, inbox_of, subscribe_inputs, wait_for_peers
+from wire.process import (
+    Outbox,
+    Rejoins,
+    inbox_of,
+    plan_of,
+    rejected_counts,
+    send_fates,
+    subscribe_inputs,
+    wait_for_peers,
+)
 from wire.runconf import RunConfig, process_names
 from wire.transport import Node
 
@@ -27,30 +37,61 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
         n_ticks = round((conf.duration or case.scenario.duration_s) / logic.tick)
         box = subscribe_inputs(node, logic.inputs(), conf.wait_timeout_s)
         inbox = inbox_of(conf, "plant", logic.tick)
+        plan = plan_of(conf)
+        for key in logic.inputs():
+            node.serve_latest(key, box.latest_payload)
+        if conf.clock == "realtime":
+            box.impair, box.speed = inbox, conf.speed
+        published_ns: list[int] = []  # when meas(k) went out (real time, --latency-log)
+        if conf.latency_log:
+            box.arrivals = []
+        rejoins = Rejoins(node)
         node.announce()
         peers = [p for p in process_names(logic.gens, logic.areas) if p != "plant"]
         wait_for_peers(node, peers + (["recorder"] if wait_for_recorder else []))
         wall0 = time.monotonic()
         for k in range(n_ticks + 1):
+            box.now = k * logic.tick
             if conf.clock == "realtime":
                 _sleep_until(wall0 + k * logic.tick / conf.speed)
-            for o in logic.measure(k):
+            elif back := plan.restarting_at(k):
+                rejoins.wait(back)  # a restarted agent must hear tick k
+            outs = logic.measure(k)
+            published_ns.append(time.time_ns())
+            for o in outs:
                 out.send(o)
             if conf.clock == "lockstep":
-                physical = {key: box.take(key, tick) for key, tick in logic.needs(k)}
+                physical = {key: box.take(key, tick)
+                            for key, tick in plan.live_needs(logic.needs(k))}
                 msgs, fates = receive(inbox, physical, logic.inputs(), k,
                                       lambda key: out.keys.fate("plant", key))
                 for o in fates:
                     out.send(o)
-                logic.apply(msgs)
+                logic.apply(msgs, k)
             else:
                 box.drain()
-                logic.apply({key: m for key in logic.u_keys if (m := box.latest(key))})
+                send_fates(box, out, k)
+                logic.apply({key: m for key in logic.u_keys if (m := box.latest(key))}, k)
                 box.forget_before(k)
             if k < n_ticks:
                 logic.advance()
-        out.end_of_stream(dict(box.rejected))
+        out.end_of_stream(rejected_counts(box, inbox))
+        if conf.latency_log and box.arrivals is not None:
+            _write_latencies(conf.latency_log, logic.u_keys, box.arrivals, published_ns)
     return 0
+
+
+def _write_latencies(path: str, u_keys: list[str], arrivals, published_ns: list[int]) -> None:
+    """Latency of each u(k): from the publication of meas(k) to u(k) reaching the plant's
+    mailbox (it is applied from the plant's next step), in microseconds."""
+    import json
+
+    wanted = set(u_keys)
+    lat = [(recv - published_ns[tick]) / 1e3 for key, tick, recv in arrivals
+           if key in wanted and tick < len(published_ns)]
+    with open(path, "w") as fh:
+        json.dump({"what": "meas(k) published -> u(k) received by the plant", "unit": "us",
+                   "samples": lat}, fh)
 
 
 def _sleep_until(deadline: float) -> None:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from recordings.mcapio import McapSink
 from topology import load_case
+from topology.load import resolve_scenario
 from wire.protocol import KINDS, Keys, Message, MessageError, decode, peek
 from wire.runconf import RunConfig, process_names
 from wire.transport import Node
@@ -58,7 +59,8 @@ def describe(sink: McapSink, case, scenario: str | None, impairments: dict | Non
     if src.is_file():
         sink.attach(src.name, src.read_bytes(), now)
     if scenario:
-        sink.attach(Path(scenario).name, Path(scenario).read_bytes(), now)
+        path = Path(resolve_scenario(scenario))
+        sink.attach(path.name, path.read_bytes(), now)
 
 
 def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
@@ -66,6 +68,10 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
     case = load_case(conf.case, conf.scenario)
     names = expected or process_names([str(g) for g in case.gens.ids],
                                       [str(a) for a in case.areas.ids])
+    from wire.faults import FaultPlan
+
+    gone = FaultPlan.of(case.scenario.faults, case.control["component_period_s"]).never_back()
+    names = [n for n in names if n not in gone]  # killed for good: no end of stream
     sink = McapSink(Path(out_path), library=f"eagc {package_version()}")
     sink.metadata("run", {
         "run_id": conf.run_id, "case": case.name, "control": conf.control, "clock": conf.clock,

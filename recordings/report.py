@@ -40,12 +40,22 @@ def load_run(path: Path, case: Case | None = None) -> LoadedRun:
     return LoadedRun(rec, case, msgs, trajectories(case, ((k, d) for k, d, *_ in msgs)))
 
 
-def message_accounting(messages) -> dict[str, Any]:
-    """Per channel: messages recorded against the count its sender announced in its eos."""
+def message_accounting(messages, faulted: tuple[str, ...] = ()) -> dict[str, Any]:
+    """Per channel: messages recorded against the count its sender announced in its eos.
+
+    A restarted process announces what it sent in its new life (from sequence number
+    ``first``); what it sent before it was killed is counted apart (``before_restart``).
+    Channels of the processes in ``faulted`` (killed for good by the scenario) have no
+    announced count and do not make the accounting incomplete.
+    """
     recorded: Counter[str] = Counter()
+    earlier: Counter[str] = Counter()
     announced: dict[str, int] = {}
+    first: dict[str, int] = {}
     rejected: dict[str, dict[str, int]] = {}
+    sender_of: dict[str, str] = {}
     undecodable = 0
+    decoded = []
     for key, data, *_ in messages:
         rel = key.split("/", 2)[2] if key.count("/") >= 2 else key
         try:
@@ -54,24 +64,38 @@ def message_accounting(messages) -> dict[str, Any]:
             undecodable += 1
             continue
         if msg.kind == "eos":
+            first[msg.sender] = int(msg.val.get("first", 0))
             for f, n in msg.val.items():
                 if f.startswith("n:"):
                     announced[f[2:]] = int(n)
                 elif f.startswith("r:"):
                     rejected.setdefault(msg.sender, {})[f[2:]] = int(n)
         else:
+            decoded.append((rel, msg))
+            sender_of[rel] = msg.sender
+    for rel, msg in decoded:
+        if msg.seq < first.get(msg.sender, 0):
+            earlier[rel] += 1
+        else:
             recorded[rel] += 1
-    channels = sorted(set(recorded) | set(announced))
+    channels = sorted(set(recorded) | set(announced) | set(earlier))
     per = {c: {"recorded": recorded.get(c, 0), "sent": announced.get(c)} for c in channels}
+    for c, n in earlier.items():
+        per[c]["before_restart"] = n
     lost = sum(max(0, (v["sent"] or 0) - v["recorded"]) for v in per.values())
-    complete = all(v["sent"] is not None and v["sent"] == v["recorded"] for v in per.values())
-    return {"recorded": sum(recorded.values()), "sent": sum(announced.values()), "lost": lost,
-            "undecodable": undecodable, "complete": complete, "by_channel": per,
-            "rejected_by_receivers": rejected}
+    complete = all(v["sent"] is not None and v["sent"] == v["recorded"]
+                   for c, v in per.items() if sender_of.get(c) not in faulted)
+    out = {"recorded": sum(recorded.values()) + sum(earlier.values()),
+           "sent": sum(announced.values()), "lost": lost, "undecodable": undecodable,
+           "complete": complete, "by_channel": per, "rejected_by_receivers": rejected}
+    if faulted:
+        out["killed_by_fault"] = list(faulted)
+    return out
 
 
 def run_summary(run: LoadedRun) -> dict[str, Any]:
     """summary.json of a recorded run (the keys of ``eagc simulate``)."""
     out = case_summary(run.traj, run.case, run.control, run.duration_s)
-    out["messages"] = message_accounting(run.messages)
+    out["messages"] = message_accounting(
+        run.messages, tuple(f.process for f in run.case.scenario.faults if f.restart_at is None))
     return out

@@ -4,6 +4,7 @@ what it would send with what it did send, byte for byte (exact for lock-step rec
 from __future__ import annotations
 
 import json
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,6 +17,7 @@ from plant_sim.measure import operating_point
 from plant_sim.model import build_plant
 from recordings.mcapio import RecordingError
 from recordings.report import LoadedRun, load_run
+from wire.faults import FaultPlan
 from wire.impair import inbox_for, receive
 from wire.outputs import Numberer, Out
 from wire.protocol import Keys, Message, MessageError, decode, encode
@@ -77,29 +79,42 @@ def verify(path: Path, process: str) -> VerifyResult:
             inputs[(key, msg.tick)] = msg
         if msg.sender == process and msg.kind != "eos":
             sent.setdefault(key, []).append((msg.seq, data))
-    recorded = {k: [d for _, d in sorted(v)] for k, v in sent.items()}
+    recorded = {k: dict(v) for k, v in sent.items()}  # key -> seq -> payload
     numbers = Numberer(process)
     compared = 0
     imp = run.rec.metadata.get("impairments", {})
     rules = tuple(json.loads(imp.get("config", "{}")).get("rules", []))
     seed = json.loads(imp.get("seed", "0")) or 0
-    inbox = inbox_for(rules, seed, process, run.case.control["component_period_s"])
+    tick = run.case.control["component_period_s"]
+    inbox = inbox_for(rules, seed, process, tick)
     n_ticks = len(run.traj["t"]) - 1
+    plan = FaultPlan.of(run.case.scenario.faults, tick)
+    kill, restart = plan.kill_tick(process), plan.restart_tick(process)
+    start = 0
+    checked: Counter[str] = Counter()
 
     def check(outs: list[Out]) -> str | None:
         nonlocal compared
         for out in outs:
             msg = numbers.message(out)
             mine = encode(msg)
-            theirs = recorded.get(out.key, [])
-            if msg.seq >= len(theirs):
+            theirs = recorded.get(out.key, {}).get(msg.seq)
+            if theirs is None:
                 return f"{out.key} tick {out.tick} seq {msg.seq}: would be sent, not in the recording"
-            if theirs[msg.seq] != mine:
-                return _describe(out.key, msg, decode(theirs[msg.seq]))
+            if theirs != mine:
+                return _describe(out.key, msg, decode(theirs))
             compared += 1
+            checked[out.key] += 1
         return None
 
     for k in range(n_ticks + 1):
+        if kill is not None and kill <= k and (restart is None or k < restart):
+            continue  # killed by its scheduled fault
+        if k == restart:  # started again: re-synchronised as the live shell does it
+            logic = _logic(run, process, keys)
+            logic.resume(_last_before(run, logic, restart))
+            numbers, start = Numberer(process, restart), restart
+            inbox = inbox_for(rules, seed, process, tick)
         if isinstance(logic, PlantLogic):
             if (diff := check(logic.measure(k))) is not None:
                 return VerifyResult(process, compared, diff)
@@ -108,6 +123,7 @@ def verify(path: Path, process: str) -> VerifyResult:
             need = logic.needs(k)
             if need is None:
                 continue
+        need = plan.live_needs(need, start)
         missing = [(key, t) for key, t in need if (key, t) not in inputs]
         if missing:
             return VerifyResult(process, compared,
@@ -118,17 +134,35 @@ def verify(path: Path, process: str) -> VerifyResult:
         if (diff := check(fates)) is not None:
             return VerifyResult(process, compared, diff)
         if isinstance(logic, PlantLogic):
-            logic.apply(msgs)
+            logic.apply(msgs, k)
             if k < n_ticks:
                 logic.advance()
         elif (diff := check(logic.step(k, msgs))) is not None:
             return VerifyResult(process, compared, diff)
-    extra = [(k, len(v) - numbers.seq.get(k, 0)) for k, v in recorded.items()
-             if len(v) > numbers.seq.get(k, 0)]
+    extra = [(k, len(v) - checked[k]) for k, v in recorded.items() if len(v) > checked[k]]
     if extra:
         return VerifyResult(process, compared, f"{extra[0][0]}: {extra[0][1]} recorded message(s) "
                             "the re-execution does not send")
     return VerifyResult(process, compared, None)
+
+
+def _last_before(run: LoadedRun, logic, restart: int) -> Message | None:
+    """What a process restarted at tick ``restart`` gets from its upper neighbour: the last
+    message the neighbour received from it on its resync key in the neighbour's current life
+    (None if there is none, or the neighbour is down itself)."""
+    key, holder = getattr(logic, "resync_key", None), getattr(logic, "resync_from", None)
+    plan = FaultPlan.of(run.case.scenario.faults, run.case.control["component_period_s"])
+    if key is None or plan.down(holder, restart):
+        return None
+    back = plan.restart_tick(holder)
+    since = back if back is not None and back <= restart else 0
+    last = None
+    for k, data, *_ in run.messages:
+        if k == key:
+            msg = decode(data)
+            if since <= msg.tick < restart and not plan.down(holder, msg.tick):
+                last = msg
+    return last
 
 
 def _describe(key: str, mine: Message, theirs: Message) -> str:

@@ -115,12 +115,23 @@ class ResProfile:
 
 
 @dataclass(frozen=True)
+class Fault:
+    """A process fault: the process is killed (SIGKILL) at ``kill_at`` and, if
+    ``restart_at`` is set, started again then (simulated s)."""
+
+    process: str  # "gen/<id>", "area/<id>" or "coordinator"
+    kill_at: float
+    restart_at: float | None = None
+
+
+@dataclass(frozen=True)
 class Scenario:
     duration_s: float
     events: list[Event] = field(default_factory=list)
     res_profiles: list[ResProfile] = field(default_factory=list)
     impairments: tuple = ()  # raw [[scenario.impairment]] tables (wire.impair validates them)
     impairment_seed: int = 0
+    faults: tuple[Fault, ...] = ()
 
 
 @dataclass(frozen=True)

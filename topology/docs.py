@@ -16,6 +16,10 @@ Scenario events: `load_step` (t, loads = "all" or ids, scale), `load_ramp` (t, t
 scale reached at t_end), `line_trip` (t, line). RES profiles (multiplier on the RES's p_mw):
 `constant`, `step` (t, value), `ramp` (t, t_end, value), `stochastic` (seed, sigma, tau_s = 1,
 dt_s = 0.05, t = 0: Ornstein-Uhlenbeck), `csv` (path with columns t_s, p_mw).
+Communication impairments: `[[scenario.impairment]]` and `impairment_seed`
+(docs/protocol.md). Process faults: `[[scenario.fault]]` with `process` ("gen/<id>",
+"area/<id>" or "coordinator"), `kill_at` (s) and optionally `restart_at` (s, later);
+docs/protocol.md gives the degraded modes.
 """
 
 

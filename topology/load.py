@@ -20,6 +20,7 @@ from topology.case import (
     Buses,
     Case,
     Event,
+    Fault,
     Generators,
     Lines,
     Loads,
@@ -83,7 +84,7 @@ def load_case(case: str, scenario: str | None = None) -> Case:
     else:
         raw = _read_toml(path)
     if scenario is not None:
-        sc = _read_toml(Path(scenario))
+        sc = _read_toml(Path(resolve_scenario(scenario)))
         unknown = set(sc) - {"scenario", "control"}
         if unknown:
             raise TopologyError(f"{scenario}: unknown table '{sorted(unknown)[0]}' "
@@ -392,11 +393,12 @@ def build_scenario(src: str, raw: Any, case: Case) -> Scenario:
     """Validate the [scenario] table: duration, disturbance events and RES profiles."""
     if not isinstance(raw, dict):
         raise TopologyError(f"{src}: [scenario] must be a table")
-    unknown = set(raw) - {"duration_s", "event", "res_profile", "impairment", "impairment_seed"}
+    unknown = set(raw) - {"duration_s", "event", "res_profile", "impairment", "impairment_seed",
+                          "fault"}
     if unknown:
         raise TopologyError(f"{src}: [scenario]: unknown key '{sorted(unknown)[0]}' "
                             "(expected duration_s, event, res_profile, impairment, "
-                            "impairment_seed)")
+                            "impairment_seed, fault)")
     seed = raw.get("impairment_seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise TopologyError(f"{src}: [scenario]: impairment_seed must be an integer >= 0")
@@ -464,7 +466,43 @@ def build_scenario(src: str, raw: Any, case: Case) -> Scenario:
                 p = Path(case.source).parent / p
             params["path"] = str(p)
         profiles.append(ResProfile(ix, kind, params))
-    return Scenario(float(duration), events, profiles, tuple(imp), seed)
+    faults = _faults(src, raw.get("fault", []), case, float(duration))
+    return Scenario(float(duration), events, profiles, tuple(imp), seed, faults)
+
+
+def _faults(src: str, raw: Any, case: Case, duration: float) -> tuple[Fault, ...]:
+    """Validate ``[[scenario.fault]]``: which process, when it is killed, when restarted."""
+    if not isinstance(raw, list):
+        raise TopologyError(f"{src}: [scenario]: fault must be an array of tables")
+    names = ([f"gen/{g}" for g in case.gens.ids] + [f"area/{a}" for a in case.areas.ids]
+             + ["coordinator"])
+    out: list[Fault] = []
+    for k, f in enumerate(raw):
+        where = f"scenario fault[{k}]"
+        if not isinstance(f, dict):
+            raise TopologyError(f"{src}: {where}: expected a table")
+        extra = set(f) - {"process", "kill_at", "restart_at"}
+        if extra:
+            raise TopologyError(f"{src}: {where}: unknown key '{sorted(extra)[0]}' "
+                                "(expected process, kill_at, restart_at)")
+        proc = f.get("process")
+        if proc not in names:
+            raise TopologyError(f"{src}: {where}: 'process' must be one of {', '.join(names)} "
+                                f"(got {proc!r}; the plant is the physical system and cannot "
+                                "be faulted)")
+        if "kill_at" not in f:
+            raise TopologyError(f"{src}: {where}: missing key 'kill_at'")
+        kill = _num(src, where, "kill_at", f["kill_at"], lo=0.0, strict=True)
+        restart = None
+        if "restart_at" in f:
+            restart = _num(src, where, "restart_at", f["restart_at"], lo=kill, strict=True)
+        if kill >= duration:
+            raise TopologyError(f"{src}: {where}: kill_at = {kill:g} s is not before the end of "
+                                f"the run ({duration:g} s)")
+        if any(o.process == proc for o in out):
+            raise TopologyError(f"{src}: {where}: a second fault of {proc} (one per process)")
+        out.append(Fault(proc, kill, restart))
+    return tuple(out)
 
 
 def _num(src: str, where: str, key: str, v: Any, lo: float, strict: bool = False) -> float:

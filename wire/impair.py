@@ -9,7 +9,10 @@ gives every message the same fate each time, whatever the wall-clock timing.
 
 In lock-step a delay is in simulated time: a message sent at tick k becomes usable at
 tick k + ceil(delay / tick). A receiver always uses the newest usable message of each
-input (by send tick) and holds it until a newer one becomes usable.
+input (by send tick) and holds it until a newer one becomes usable; one that is already
+older than its time to live when it becomes usable is rejected (outside its validity
+window) and counted. In real time the mailbox draws the same fates and holds a message
+back for its delay in wall-clock time (wire.mailbox).
 """
 
 from __future__ import annotations
@@ -17,12 +20,14 @@ from __future__ import annotations
 import fnmatch
 import math
 import zlib
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from wire.protocol import Message
+from wire.outputs import Out
+from wire.protocol import OUTSIDE_WINDOW, Message, stale
 
 DELAY_KINDS = ("const", "uniform", "normal", "exponential")
 # the links that cross between layers (a generator agent sits at its unit: meas and u stay local)
@@ -185,6 +190,7 @@ class ImpairedInbox:
         self._links: dict[str, Link | None] = {}
         self._pending: dict[str, list[tuple[int, Message]]] = {}
         self._current: dict[str, Message] = {}
+        self.rejected: Counter[str] = Counter()  # expired by the time they became usable
 
     def _link(self, key: str) -> Link | None:
         if key not in self._links:
@@ -194,9 +200,13 @@ class ImpairedInbox:
                                                               self.tick)
         return self._links[key]
 
-    def offer(self, key: str, msg: Message) -> Fate:
+    def draw(self, key: str, msg: Message) -> Fate:
+        """The fate of the next message on ``key`` (in sequence order on each link)."""
         link = self._link(key)
-        fate = CLEAN if link is None else link.fate(msg.t)
+        return CLEAN if link is None else link.fate(msg.t)
+
+    def offer(self, key: str, msg: Message) -> Fate:
+        fate = self.draw(key, msg)
         if not fate.dropped:
             ready = msg.tick + math.ceil(fate.delay_s / self.tick - 1e-9)
             self._pending.setdefault(key, []).append((ready, msg))
@@ -209,7 +219,9 @@ class ImpairedInbox:
             if ready:
                 newest = max(ready, key=lambda m: m.tick)
                 cur = self._current.get(key)
-                if cur is None or newest.tick > cur.tick:
+                if stale(newest, k * self.tick):
+                    self.rejected[OUTSIDE_WINDOW] += len(ready)
+                elif cur is None or newest.tick > cur.tick:
                     self._current[key] = newest
                 self._pending[key] = [(r, m) for r, m in pend if r > k]
         return self._current.get(key)
@@ -222,19 +234,22 @@ def receive(inbox: ImpairedInbox | None, physical: dict[str, Message], inputs: l
     Without impairments (``inbox`` None) the received messages are used as they are.
     ``fate_key(key)`` names the fate channel of an input key.
     """
-    from wire.outputs import Out
-
     if inbox is None:
         return physical, []
     fates = []
     for key, msg in physical.items():
         f = inbox.offer(key, msg)
         if f.impaired:
-            fates.append(Out(fate_key(key), "fate", k, msg.t, 1.0, {
-                "sent_tick": float(msg.tick), "seq": float(msg.seq), "dropped": float(f.dropped),
-                "delay_s": f.delay_s, "copies": float(f.copies)}))
+            fates.append(fate_record(fate_key(key), k, msg, f))
     msgs = {key: m for key in inputs if (m := inbox.usable(key, k)) is not None}
     return msgs, fates
+
+
+def fate_record(key: str, k: int, msg: Message, f: Fate):
+    """The ``fate`` message telling what happened to ``msg`` (recorded at the receiver's tick k)."""
+    return Out(key, "fate", k, msg.t, 1.0, {
+        "sent_tick": float(msg.tick), "seq": float(msg.seq), "dropped": float(f.dropped),
+        "delay_s": f.delay_s, "copies": float(f.copies)})
 
 
 def inbox_for(rules_raw: list | tuple, seed: int, receiver: str, tick: float) -> ImpairedInbox | None:

@@ -2,17 +2,31 @@
 
 Lock-step processes ``take`` exactly the message of a given key and tick (waiting for it);
 real-time processes read the ``latest`` one. Payloads that fail validation are dropped
-and counted by reason; they never reach the control law.
+and counted by reason; they never reach the control law. Once the shell sets ``now`` (its
+simulated time), a message stamped outside +-ttl of it is rejected too. In real time an
+impairment layer may hold a message back for its delay (wall clock, scaled by the speed)
+or drop it; the fates are kept for the shell to record.
 """
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import queue
 import time
 from collections import Counter
+from collections.abc import Callable
 
 from wire.auth import check
-from wire.protocol import Message, MessageError, decode, expected_sender
+from wire.impair import Fate, ImpairedInbox
+from wire.protocol import (
+    OUTSIDE_WINDOW,
+    Message,
+    MessageError,
+    decode,
+    expected_sender,
+    outside_window,
+)
 from wire.transport import Received
 
 
@@ -30,12 +44,27 @@ class Mailbox:
         self.rejected: Counter[str] = Counter()
         self.received = 0
         self._last_seq: dict[str, int] = {}
+        self._latest_raw: dict[str, bytes] = {}  # last valid payload per key (for resync)
+        self.now: float | None = None  # the shell's simulated time, s (None: not checked)
+        self.since_tick = 0  # a restarted process ignores what was sent before its restart
+        # real-time impairments: fates drawn on arrival, delivery held back for the delay
+        self.impair: ImpairedInbox | None = None
+        self.speed = 1.0
+        self.clock: Callable[[], float] = time.monotonic
+        self._held: list[tuple[float, int, str, Message]] = []
+        self._order = itertools.count()
+        self.fates: list[tuple[str, Message, Fate]] = []
+        self.arrivals: list[tuple[str, int, int]] | None = None  # (key, tick, receive ns)
 
     def pump(self, block: bool = True, timeout: float | None = None) -> bool:
         """File one queued sample (waiting up to ``timeout`` if ``block``); False if none came."""
+        if block and self._held:  # wake up when the next held-back message is due
+            wait = max(0.0, self._held[0][0] - self.clock())
+            timeout = wait if timeout is None else min(timeout, wait)
         try:
             item: Received = self.q.get(block=block, timeout=timeout)
         except queue.Empty:
+            self._release()
             return False
         self._file(item)
         return True
@@ -44,6 +73,14 @@ class Mailbox:
         """File everything queued now, without waiting."""
         while self.pump(block=False):
             pass
+        self._release()
+
+    def _release(self) -> None:
+        """Deliver the held-back messages whose delay has passed."""
+        now = self.clock()
+        while self._held and self._held[0][0] <= now:
+            _, _, key, msg = heapq.heappop(self._held)
+            self._deliver(key, msg)
 
     def _file(self, item: Received) -> None:
         if self.auth_key is not None:
@@ -60,16 +97,44 @@ class Mailbox:
         if allowed is not None and msg.sender != allowed:
             self.rejected["sender not allowed on key"] += 1
             return
+        if msg.tick < self.since_tick and msg.kind != "eos":
+            return  # sent before this process (re)started: not meant for it, not hostile
         last = self._last_seq.get(item.key)
         if last is not None and msg.seq <= last:
             self.rejected["replayed sequence number"] += 1
             return
         self._last_seq[item.key] = msg.seq
+        self._latest_raw[item.key] = item.payload
+        if self.arrivals is not None:
+            self.arrivals.append((item.key, msg.tick, item.recv_ns))
+        if self.impair is None:
+            self._deliver(item.key, msg)
+            return
+        fate = self.impair.draw(item.key, msg)
+        if fate.impaired:
+            self.fates.append((item.key, msg, fate))
+        if not fate.dropped:
+            due = self.clock() + fate.delay_s / self.speed
+            heapq.heappush(self._held, (due, next(self._order), item.key, msg))
+            self._release()
+
+    def _deliver(self, key: str, msg: Message) -> None:
+        if self.now is not None and msg.kind != "eos" and outside_window(msg, self.now):
+            self.rejected[OUTSIDE_WINDOW] += 1
+            return
         self.received += 1
-        self._box[(item.key, msg.tick)] = msg
-        old = self._latest.get(item.key)
+        self._box[(key, msg.tick)] = msg
+        old = self._latest.get(key)
         if old is None or msg.tick >= old.tick:
-            self._latest[item.key] = msg
+            self._latest[key] = msg
+
+    def latest_payload(self, key: str) -> bytes | None:
+        """The last valid payload received on ``key`` (what a restarting peer asks for)."""
+        return self._latest_raw.get(key)
+
+    def take_fates(self) -> list[tuple[str, Message, Fate]]:
+        out, self.fates = self.fates, []
+        return out
 
     def take(self, key: str, tick: int) -> Message:
         """The message on ``key`` for ``tick``, waiting for it (lock-step)."""

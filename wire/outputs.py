@@ -23,15 +23,19 @@ class Out:
 
 
 class Numberer:
-    """Sequence numbers per key (0, 1, 2, ...) and the count of data messages."""
+    """Sequence numbers per key (first, first + 1, ...) and the count of data messages.
 
-    def __init__(self, sender: str):
-        self.sender = sender
+    A process restarted at tick r numbers from ``first = r``: its first life sent at most one
+    message per key and tick before r, so receivers never see a sequence number twice.
+    """
+
+    def __init__(self, sender: str, first: int = 0):
+        self.sender, self.first = sender, first
         self.seq: dict[str, int] = {}
         self.sent = 0
 
     def message(self, out: Out) -> Message:
-        seq = self.seq.get(out.key, 0)
+        seq = self.seq.get(out.key, self.first)
         self.seq[out.key] = seq + 1
         if out.kind != "eos":
             self.sent += 1
@@ -41,6 +45,9 @@ class Numberer:
         """The eos message: total and per-key counts of the data messages published (keys
         without their ``eagc/<run-id>/`` prefix, so the bytes do not depend on the run id)."""
         val = {"messages": float(self.sent)}
-        val.update({f"n:{k.split('/', 2)[2]}": float(n) for k, n in sorted(self.seq.items())})
+        val.update({f"n:{k.split('/', 2)[2]}": float(n - self.first)
+                    for k, n in sorted(self.seq.items())})
+        if self.first:  # this life's numbers start here (the report accounts from it)
+            val["first"] = float(self.first)
         val.update({f"r:{reason}": float(n) for reason, n in sorted((rejected or {}).items())})
         return self.message(Out(key, "eos", 0, 0.0, 1.0, val))

@@ -11,10 +11,11 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from wire.impair import ImpairedInbox, inbox_for, receive
+from wire.faults import FaultPlan
+from wire.impair import ImpairedInbox, fate_record, inbox_for, receive
 from wire.mailbox import Mailbox, WaitTimeoutError
 from wire.outputs import Numberer, Out
-from wire.protocol import Keys
+from wire.protocol import Keys, MessageError, decode
 from wire.runconf import RunConfig, impairment_setup
 from wire.transport import Node
 
@@ -61,13 +62,50 @@ def wait_for_peers(node: Node, names: list[str], timeout_s: float = 60.0) -> Non
     time.sleep(0.1)  # let the peers' subscriptions settle on every route
 
 
-class Outbox:
-    """Numbers (per key) and publishes a process's messages; ends with its eos counts."""
+def die() -> None:
+    """A scheduled process fault: SIGKILL this process, as a crash would end it (no clean-up,
+    no end of stream). Zenoh gets a moment first to put on the wire what was already sent."""
+    sys.stderr.flush()
+    time.sleep(0.2)
+    os.kill(os.getpid(), signal.SIGKILL)
 
-    def __init__(self, node: Node, conf: RunConfig):
+
+class Rejoins:
+    """Tells when a faulted process is back: its token went away and came again."""
+
+    def __init__(self, node: Node):
+        self.q = node.watch_liveliness(f"eagc/{node.run_id}/alive/**")
+        self.gone: set[str] = set()
+        self.back: set[str] = set()
+
+    def wait(self, names: list[str], timeout_s: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not set(names) <= self.back:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                missing = sorted(set(names) - self.back)
+                raise PeerTimeoutError(f"not back after {timeout_s:g} s: {', '.join(missing)}")
+            try:
+                who, up, _ = self.q.get(timeout=min(left, 0.5))
+            except queue.Empty:
+                continue
+            if not up:
+                self.gone.add(who)
+                self.back.discard(who)
+            elif who in self.gone:
+                self.back.add(who)
+        time.sleep(0.05)  # let its subscriptions settle on every route
+
+
+class Outbox:
+    """Numbers (per key) and publishes a process's messages; ends with its eos counts.
+
+    A process restarted at tick r numbers from r (``Numberer``)."""
+
+    def __init__(self, node: Node, conf: RunConfig, first: int = 0):
         self.node = node
         self.keys = Keys(conf.run_id)
-        self.numbers = Numberer(node.process)
+        self.numbers = Numberer(node.process, first)
 
     def send(self, out: Out) -> None:
         self.node.put(out.key, self.numbers.message(out))
@@ -80,19 +118,41 @@ class Outbox:
 
 
 def run_lockstep(logic, box: Mailbox, outbox: Outbox, n_ticks: int,
-                 inbox: ImpairedInbox | None = None) -> None:
-    """Drive a logic object through ticks 0..n_ticks: take exactly the messages it needs (they
-    all arrive), let the impairment layer decide which are usable, step, publish."""
+                 inbox: ImpairedInbox | None = None, plan: FaultPlan | None = None,
+                 start: int = 0) -> None:
+    """Drive a logic object through ticks start..n_ticks: take exactly the messages it needs
+    from live senders (they all arrive), let the impairment layer decide which are usable,
+    step, publish. At its scheduled fault tick the process kills itself."""
     receiver = outbox.node.process
-    for k in range(n_ticks + 1):
+    plan = plan or FaultPlan({})
+    kill = plan.kill_tick(receiver)
+    for k in range(start, n_ticks + 1):
+        if k == kill:
+            die()
         need = logic.needs(k)
         if need is None:
             continue
-        physical = {key: box.take(key, tick) for key, tick in need}
+        box.now = k * logic.per.tick
+        physical = {key: box.take(key, tick) for key, tick in plan.live_needs(need, start)}
         msgs, fates = receive(inbox, physical, logic.inputs(), k,
                               lambda key: outbox.keys.fate(receiver, key))
         for out in (*fates, *logic.step(k, msgs)):
             outbox.send(out)
+
+
+def send_fates(box: Mailbox, outbox: Outbox, k: int) -> None:
+    """Real time: record the fates the mailbox's impairment layer gave (at tick k)."""
+    receiver = outbox.node.process
+    for key, msg, fate in box.take_fates():
+        outbox.send(fate_record(outbox.keys.fate(receiver, key), k, msg, fate))
+
+
+def rejected_counts(box: Mailbox, inbox: ImpairedInbox | None) -> dict[str, int]:
+    """What a process rejected, by reason: in its mailbox and in its impairment layer."""
+    out = dict(box.rejected)
+    for reason, n in (inbox.rejected if inbox is not None else {}).items():
+        out[reason] = out.get(reason, 0) + n
+    return out
 
 
 def subscribe_inputs(node: Node, keys: list[str], timeout_s: float) -> Mailbox:
@@ -103,28 +163,67 @@ def subscribe_inputs(node: Node, keys: list[str], timeout_s: float) -> Mailbox:
     return Mailbox(q, timeout_s, node.auth_key)
 
 
-def serve(conf: RunConfig, process: str, build, realtime, watch=None) -> int:
+def serve(conf: RunConfig, process: str, build, realtime, watch=None,
+          resume: int | None = None) -> int:
     """The shell of an agent or coordinator process around its logic.
 
-    ``build(keys) -> (logic, n_ticks)``; ``realtime(logic, box, out, n_ticks, plant_eos, conf)``
-    is the real-time loop; ``watch(node, logic)`` may start a watcher before the token is declared
-    and return an event set when the loop is done. Lock-step runs ``run_lockstep``.
+    ``build(keys) -> (logic, n_ticks)``; ``realtime(logic, box, out, n_ticks, plant_eos, conf,
+    plan, start)`` is the real-time loop; ``watch(node, logic)`` may start a watcher before the
+    token is declared and return an event set when the loop is done. Lock-step runs
+    ``run_lockstep``. ``resume``: the tick a restarted process starts at; it first asks its
+    upper neighbour for the last message it published on ``logic.resync_key``.
+    Every process answers queries for the last payload it received on each of its inputs.
     """
+    start = resume or 0
     with Node(conf.endpoint, conf.run_id, process, auth_key=conf.auth_key) as node:
-        out = Outbox(node, conf)
+        out = Outbox(node, conf, start)
         logic, n_ticks = build(out.keys)
         plant_eos = out.keys.eos("plant")
         box = subscribe_inputs(node, [*logic.inputs(), plant_eos], conf.wait_timeout_s)
+        box.since_tick = start
+        for key in logic.inputs():
+            node.serve_latest(key, box.latest_payload)
+        if resume is not None:
+            logic.resume(_fetch_message(node, getattr(logic, "resync_key", None)))
         done = watch(node, logic) if watch else None
+        inbox = inbox_of(conf, process, logic.per.tick)
+        plan = plan_of(conf)
         node.announce()
         if conf.clock == "lockstep":
-            run_lockstep(logic, box, out, n_ticks, inbox_of(conf, process, logic.per.tick))
+            run_lockstep(logic, box, out, n_ticks, inbox, plan, start)
         else:
-            realtime(logic, box, out, n_ticks, plant_eos, conf)
+            box.impair, box.speed = inbox, conf.speed
+            realtime(logic, box, out, n_ticks, plant_eos, conf, plan, start)
         if done is not None:
             done.set()
-        out.end_of_stream(dict(box.rejected))
+        out.end_of_stream(rejected_counts(box, inbox))
     return 0
+
+
+def _fetch_message(node: Node, key: str | None):
+    """The message a peer holds for ``key`` (decoded), or None."""
+    if key is None:
+        return None
+    data = node.fetch(key)
+    try:
+        return None if data is None else decode(data)
+    except MessageError:
+        return None
+
+
+def realtime_fault(plan: FaultPlan, process: str, k: int, start: int) -> None:
+    """Real time: die once the process's clock reaches its scheduled fault tick."""
+    kill = plan.kill_tick(process)
+    if kill is not None and start <= kill <= k:
+        die()
+
+
+def plan_of(conf: RunConfig) -> FaultPlan:
+    """The process faults of the run's scenario, in ticks."""
+    from topology import load_case
+
+    case = load_case(conf.case, conf.scenario)
+    return FaultPlan.of(case.scenario.faults, float(case.control["component_period_s"]))
 
 
 def inbox_of(conf: RunConfig, receiver: str, tick: float) -> ImpairedInbox | None:

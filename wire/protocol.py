@@ -46,6 +46,7 @@ BOUNDS: dict[str, tuple[float, float]] = {
     "v_applied": (-1e3, 1e3), "v_up": (-1e3, 1e3), "z_r": (-1e6, 1e6), "ace": (-1e3, 1e3),
     "v_s": (-1e3, 1e3), "z_s": (-1e6, 1e6), "load_p": (-1e4, 1e4), "res_p": (-1e4, 1e4),
     "energy_residual": (-1e3, 1e3), "messages": (0.0, 1e12),
+    "tie_integral": (-1e6, 1e6), "agc_integral": (-1e6, 1e6), "first": (0.0, 1e12),
 }
 
 
@@ -59,7 +60,8 @@ KINDS: dict[str, Kind] = {
     "u": Kind("gen", {"u": "pu speed"}, "governor input u_AGC, generator agent -> plant"),
     "cmd": Kind("area", {"v_up": "pu"},
                 "upper-layer power command for one generator, area agent -> generator agent"),
-    "zr": Kind("area", {"z_r": "pu*s", "ace": "pu"},
+    "zr": Kind("area", {"z_r": "pu*s", "ace": "pu", "tie_integral": "pu*s, integral of the "
+                        "tie-line export deviation", "agc_integral": "pu*s, AGC's integral of ACE"},
                "area interaction variable, area agent -> coordinator (eq. 8)"),
     "us": Kind("system", {"v_s": "pu", "z_s": "pu*s"},
                "system command for one area, coordinator -> area agent (eqs. 9, 13)"),
@@ -118,12 +120,25 @@ def encode(msg: Message) -> bytes:
     """msgpack bytes of a message (fields in a fixed order, floats as float64)."""
     fields = list(KINDS[msg.kind].fields)
     if msg.kind == "eos":
-        fields += sorted(f for f in msg.val if f[:2] in ("n:", "r:"))
+        fields += sorted(f for f in msg.val if f[:2] in ("n:", "r:") or f == "first")
     return msgpack.packb({
         "v": SCHEMA_VERSION, "kind": msg.kind, "from": msg.sender, "seq": int(msg.seq),
         "tick": int(msg.tick), "t": float(msg.t), "ttl": float(msg.ttl),
         "val": {f: float(msg.val[f]) for f in fields},
     }, use_bin_type=True)
+
+
+OUTSIDE_WINDOW = "timestamp outside validity window"  # the rejection reason
+
+
+def stale(msg: Message, now: float) -> bool:
+    """Older than its time to live at simulated time ``now`` (s): not to be acted on."""
+    return now - msg.t > msg.ttl + 1e-9
+
+
+def outside_window(msg: Message, now: float) -> bool:
+    """Its time stamp is not within +-ttl of the receiver's simulated time ``now``."""
+    return abs(msg.t - now) > msg.ttl + 1e-9
 
 
 _ENVELOPE = {"v": int, "kind": str, "from": str, "seq": int, "tick": int, "t": float,
@@ -160,11 +175,13 @@ def decode(data: bytes) -> Message:
             and obj["ttl"] > 0):
         raise MessageError("t must be finite >= 0 and ttl finite > 0")
     val = obj["val"]
-    if obj["kind"] == "eos":  # the total, "n:<key>" sent and "r:<reason>" rejected counts
-        extra = set(val) - set(spec.fields)
-        bad = [f for f in extra if not (isinstance(f, str) and f[:2] in ("n:", "r:"))]
+    if obj["kind"] == "eos":  # the total, "n:<key>" sent and "r:<reason>" rejected counts,
+        extra = set(val) - set(spec.fields)  # and "first" seq of a restarted process's life
+        bad = [f for f in extra
+               if not (isinstance(f, str) and (f[:2] in ("n:", "r:") or f == "first"))]
         if bad or "messages" not in val:
-            raise MessageError("eos: values are 'messages', 'n:<key>' and 'r:<reason>' counts")
+            raise MessageError("eos: values are 'messages', 'first', 'n:<key>' and "
+                               "'r:<reason>' counts")
         spec = Kind(spec.layer, {**spec.fields, **{f: "count" for f in sorted(extra)}}, spec.info)
     if set(val) != set(spec.fields):
         missing = sorted(set(spec.fields) - set(val))

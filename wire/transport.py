@@ -139,6 +139,25 @@ class Node:
         self._subs.append(self.session.declare_subscriber(key_expr, on_sample))
         return q
 
+    def serve_latest(self, key_expr: str, lookup) -> None:
+        """Answer queries on ``key_expr`` with ``lookup(key)``: the last payload this process
+        received on that key (how a restarted peer re-synchronises its state)."""
+
+        def on_query(query: zenoh.Query) -> None:
+            key = str(query.key_expr)
+            data = lookup(key)
+            if data is not None:
+                query.reply(key, data)
+
+        self._subs.append(self.session.declare_queryable(key_expr, on_query))
+
+    def fetch(self, key: str, timeout_s: float = 2.0) -> bytes | None:
+        """The payload some peer holds for ``key`` (see ``serve_latest``), or None."""
+        for reply in self.session.get(key, timeout=timeout_s):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+        return None
+
     def watch_liveliness(self, key_expr: str, q: queue.Queue | None = None) -> queue.Queue:
         """Queue of (process name, alive: bool, wall time ns) for tokens under ``key_expr``."""
         q = q if q is not None else queue.Queue()

@@ -27,7 +27,8 @@ def add_run_arguments(p: argparse.ArgumentParser, need_id: bool = False) -> None
     p.add_argument("--speed", type=float, default=1.0,
                    help="real-time pacing: simulated seconds per wall second")
     p.add_argument("--duration", type=float, default=None, help="simulated seconds")
-    p.add_argument("--scenario", default=None, help="scenario TOML replacing the case's")
+    p.add_argument("--scenario", default=None,
+                   help="scenario TOML or shipped scenario name, replacing the case's")
     p.add_argument("--run-id", required=need_id, default=None,
                    help="separates concurrent runs (letters, digits, _ . -)")
     p.add_argument("--connect", required=need_id, default=None, metavar="tcp/HOST:PORT",
@@ -40,7 +41,7 @@ def add_run_arguments(p: argparse.ArgumentParser, need_id: bool = False) -> None
 def add_impairment_arguments(p: argparse.ArgumentParser) -> None:
     """``--delay``, ``--loss``, ``--impair-keys``, ``--seed`` (docs/protocol.md, impairments)."""
     p.add_argument("--delay", default=None, metavar="D",
-                   help="constant delay on the communication links, e.g. 50ms (lock-step)")
+                   help="constant delay on the communication links, e.g. 50ms")
     p.add_argument("--loss", type=float, default=None, metavar="P",
                    help="Bernoulli loss probability on the communication links")
     p.add_argument("--impair-keys", default=None, metavar="PATTERNS",
@@ -74,6 +75,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
     p.add_argument("--auth", action="store_true",
                    help="authenticate every message with a new per-run HMAC-SHA256 key")
+    p.add_argument("--latency-log", type=Path, default=None, metavar="FILE",
+                   help="real time: write the plant's measurement-to-control latencies (JSON)")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -97,7 +100,9 @@ def config_from_args(args: argparse.Namespace, solve_operating_point: bool = Tru
     rules, seed = impairment_args(args)
     conf = default_config(args.case, args.control, args.clock, args.speed, args.duration,
                           args.scenario, args.run_id, args.connect, solve_operating_point)
-    return replace(conf, impairments=rules, seed=seed, auth_key=auth_key_of(args))
+    log = getattr(args, "latency_log", None)
+    return replace(conf, impairments=rules, seed=seed, auth_key=auth_key_of(args),
+                   latency_log=None if log is None else str(log.resolve()))
 
 
 def auth_key_of(args: argparse.Namespace) -> str | None:

@@ -25,7 +25,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--control", choices=CONTROL_MODES, default="eagc")
     p.add_argument("--duration", type=float, default=None,
                    help="simulated seconds (default: the scenario's duration_s)")
-    p.add_argument("--scenario", default=None, help="scenario TOML overriding the case's [scenario]")
+    p.add_argument("--scenario", default=None,
+                   help="scenario TOML or shipped scenario name overriding the case's [scenario]")
     p.add_argument("--out", type=Path, default=None, help="output directory (default runs/CASE_CONTROL)")
     p.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
     p.add_argument("--no-plot", action="store_true", help="do not draw DIR/frequency.png")

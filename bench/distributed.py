@@ -1,0 +1,179 @@
+"""Benchmarks of the distributed runtime (results go to docs/benchmarks.md).
+
+  * five_bus E-AGC lock-step, every process separate, 60 s: wall time, start-up, tick loop,
+    with the monolithic run (``eagc simulate``'s vectorised loop) measured in the same run;
+  * real time at speed 1: latency from the plant publishing meas(k) to u(k) reaching it,
+    its distribution (percentiles, histogram figure docs/figures/latency_realtime.png);
+  * ieee39 with one process per generator agent: wall time and memory per process
+    (peak RSS and PSS, read from /proc while the run goes).
+
+Usage: python bench/distributed.py [--repeat 2] [--json OUT] [--figure PNG]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+EAGC = [sys.executable, "-m", "eagc.cli"]
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def lockstep(case_name: str, control: str, duration: float, repeat: int) -> dict:
+    """`eagc run` lock-step: total wall, start-up (launch to first recorded message), tick loop
+    (first to last recorded message) and the end (summary from the recording); best of N."""
+    from recordings.mcapio import iter_messages
+
+    best: dict = {}
+    for _ in range(repeat):
+        with tempfile.TemporaryDirectory() as d:
+            t0_ns = time.time_ns()
+            t0 = time.perf_counter()
+            subprocess.run([*EAGC, "run", case_name, "--control", control, "--duration",
+                            str(duration), "--out", d, "--quiet"], check=True)
+            total = time.perf_counter() - t0
+            times = [lt for _, _, lt, *_ in iter_messages(Path(d) / "run.mcap")]
+            loop = (max(times) - min(times)) / 1e9
+            startup = (min(times) - t0_ns) / 1e9
+            if not best or total < best["wall_s"]:
+                best = {"wall_s": round(total, 3), "startup_s": round(startup, 3),
+                        "loop_s": round(loop, 3), "end_s": round(total - startup - loop, 3),
+                        "messages": len(times),
+                        "per_tick_ms": round(1e3 * loop / round(duration / 0.02), 3)}
+    return best
+
+
+def monolithic(case_name: str, control: str, duration: float, repeat: int) -> float:
+    from eagc.simulate import simulate
+    from topology import load_case
+
+    case = load_case(case_name)
+    simulate(case, control, 1.0)  # warm-up
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        simulate(case, control, duration)
+        best = min(best, time.perf_counter() - t0)
+    return float(best)
+
+
+def realtime_latency(duration: float, figure: Path | None) -> dict:
+    """Real-time five_bus E-AGC at speed 1; the plant logs every u(k)'s latency."""
+    with tempfile.TemporaryDirectory() as d:
+        log = Path(d) / "latency.json"
+        subprocess.run([*EAGC, "run", "five_bus", "--control", "eagc", "--clock", "realtime",
+                        "--duration", str(duration), "--out", d, "--quiet", "--latency-log",
+                        str(log)], check=True)
+        lat = np.array(json.loads(log.read_text())["samples"])
+    pct = {f"p{p}": round(float(np.percentile(lat, p)), 1) for p in (50, 90, 99, 99.9)}
+    out = {"samples": int(lat.size), "unit": "us", **pct, "max": round(float(lat.max()), 1),
+           "mean": round(float(lat.mean()), 1)}
+    if figure is not None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(7, 3.6))
+        bins = np.logspace(np.log10(max(lat.min(), 10.0)), np.log10(lat.max()), 60)
+        ax.hist(lat, bins=bins, color="tab:blue")
+        ax.set_xscale("log")
+        for p, style in (("p50", "-"), ("p99", "--")):
+            ax.axvline(out[p], color="k", ls=style, lw=1, label=f"{p} = {out[p]:.0f} µs")
+        ax.axvline(1000, color="tab:green", ls=":", label="p50 target 1 ms")
+        ax.axvline(5000, color="tab:red", ls=":", label="p99 target 5 ms")
+        ax.set_xlabel("meas(k) published → u(k) at the plant (µs)")
+        ax.set_ylabel("messages")
+        ax.set_title(f"five_bus E-AGC, real time, speed 1, {duration:g} s "
+                     f"({lat.size} control messages, 9 processes, loopback)")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(figure, dpi=120)
+        plt.close(fig)
+    return out
+
+
+def _memory_of(pid: int) -> tuple[int, int]:
+    """(peak RSS, current PSS) of a process in kB (0, 0 once it is gone)."""
+    try:
+        hwm = re.search(r"VmHWM:\s+(\d+)", Path(f"/proc/{pid}/status").read_text())
+        pss = re.search(r"Pss:\s+(\d+)", Path(f"/proc/{pid}/smaps_rollup").read_text())
+    except OSError:
+        return 0, 0
+    return (int(hwm.group(1)) if hwm else 0), (int(pss.group(1)) if pss else 0)
+
+
+def ieee39_memory(duration: float) -> dict:
+    """One process per generator agent on ieee39: wall time, peak RSS and PSS per process."""
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen([*EAGC, "run", "ieee39", "--control", "eagc", "--duration",
+                                 str(duration), "--out", d], stderr=subprocess.PIPE, text=True)
+        names: dict[int, str] = {}
+        peak: dict[int, list[int]] = {}
+
+        def read_names() -> None:
+            for line in proc.stderr:
+                m = re.match(r"eagc run: started (\S+) \(pid (\d+)\)", line)
+                if m:
+                    names[int(m.group(2))] = m.group(1)
+
+        reader = threading.Thread(target=read_names, daemon=True)
+        reader.start()
+        while proc.poll() is None:
+            for pid in list(names):
+                hwm, pss = _memory_of(pid)
+                old = peak.setdefault(pid, [0, 0])
+                peak[pid] = [max(old[0], hwm), max(old[1], pss)]
+            time.sleep(0.1)
+        wall = time.perf_counter() - t0
+        reader.join(1.0)
+        summary = json.loads((Path(d) / "summary.json").read_text())
+    by_role: dict[str, list[tuple[int, int]]] = {}
+    for pid, (hwm, pss) in peak.items():
+        role = names[pid].split("/")[0]
+        by_role.setdefault(role, []).append((hwm, pss))
+    roles = {r: {"processes": len(v), "peak_rss_mb": round(max(h for h, _ in v) / 1024, 1),
+                 "pss_mb": round(max(p for _, p in v) / 1024, 1)} for r, v in by_role.items()}
+    return {"duration_s": duration, "wall_s": round(wall, 2), "processes": len(peak),
+            "total_pss_mb": round(sum(p for _, p in peak.values()) / 1024, 1),
+            "by_role": roles, "messages": summary["messages"]["recorded"],
+            "complete": summary["messages"]["complete"]}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--figure", type=Path, default=ROOT / "docs/figures/latency_realtime.png")
+    args = ap.parse_args()
+    res: dict = {"machine": {"cpus": os.cpu_count()}}
+    mono = monolithic("five_bus", "eagc", 60.0, args.repeat)
+    ls = lockstep("five_bus", "eagc", 60.0, args.repeat)
+    ls["monolithic_s"] = round(mono, 3)
+    ls["ratio_to_monolithic"] = round(ls["wall_s"] / mono, 2)
+    res["five_bus_eagc_60s_lockstep"] = ls
+    print(f"lock-step five_bus 60 s: {ls}", file=sys.stderr)
+    res["realtime_latency_five_bus_20s"] = realtime_latency(20.0, args.figure)
+    print(f"real-time latency: {res['realtime_latency_five_bus_20s']}", file=sys.stderr)
+    res["ieee39_eagc_10s_lockstep"] = ieee39_memory(10.0)
+    print(f"ieee39: {res['ieee39_eagc_10s_lockstep']}", file=sys.stderr)
+    text = json.dumps(res, indent=1)
+    print(text)
+    if args.json:
+        args.json.write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
