@@ -3,7 +3,8 @@
 Lock-step: a generator computes tick k from meas(k) and, when one is due, the command its
 area sent at tick k-1; an area computes its tick k from tie(k), every z_c(k) of its
 generators and the coordinator's last command before k. Real time: each acts on its
-newest trigger (meas, resp. tie) with the newest inputs it has.
+newest trigger (meas, resp. tie) with the newest inputs it has. Both run in the Zenoh
+callback that delivers the last input a tick needs (wire.process drivers).
 """
 
 from __future__ import annotations
@@ -19,8 +20,8 @@ from topology import load_case
 from topology.case import Case
 from wire.faults import FaultPlan
 from wire.mailbox import Mailbox
-from wire.process import Outbox, realtime_fault, send_fates, serve
-from wire.protocol import Keys, Message, MessageError, decode
+from wire.process import Outbox, RealtimeDriver, serve
+from wire.protocol import Keys, MessageError, decode
 from wire.runconf import RunConfig
 from wire.transport import Node
 
@@ -40,20 +41,6 @@ def _setup(conf: RunConfig):
     prm = build_agent_params(case, *operating_point_of(conf, case))
     n_ticks = prm.periods.n_ticks(conf.duration or case.scenario.duration_s)
     return case, prm, n_ticks
-
-
-def _next_trigger(box: Mailbox, key: str, after: int, last: int, plant_eos: str
-                  ) -> Message | None:
-    """Real time: the newest message on ``key`` with a tick after ``after``; None once the run
-    is over (last tick handled, or the plant has ended and nothing newer came)."""
-    while True:
-        box.drain()
-        m = box.latest(key)
-        if m is not None and m.tick > after:
-            return m
-        if after >= last or box.latest(plant_eos) is not None:
-            return None
-        box.pump(timeout=0.05)
 
 
 def make_gen_logic(conf: RunConfig, keys: Keys, gen_id: str) -> tuple[GenLogic, int]:
@@ -76,18 +63,7 @@ def gen_main(conf: RunConfig, gen_id: str, resume: int | None = None) -> int:
 
 def _gen_realtime(logic: GenLogic, box: Mailbox, out: Outbox, n_ticks: int,
                   plant_eos: str, conf: RunConfig, plan: FaultPlan, start: int) -> None:
-    k = start - 1
-    while (meas := _next_trigger(box, logic.meas_key, k, n_ticks, plant_eos)) is not None:
-        k = meas.tick
-        realtime_fault(plan, out.node.process, k, start)
-        box.now = meas.t
-        msgs = {logic.meas_key: meas}
-        if (cmd := box.latest(logic.cmd_key)) is not None:
-            msgs[logic.cmd_key] = cmd
-        box.forget_before(k)
-        send_fates(box, out, k)
-        for o in logic.step(k, msgs):
-            out.send(o)
+    RealtimeDriver(logic, logic.meas_key, box, out, n_ticks, plant_eos, plan, start).run()
 
 
 def area_main(conf: RunConfig, area_id: str, resume: int | None = None) -> int:
@@ -99,19 +75,7 @@ def area_main(conf: RunConfig, area_id: str, resume: int | None = None) -> int:
 
 def _area_realtime(logic: AreaLogic, box: Mailbox, out: Outbox, n_ticks: int,
                    plant_eos: str, conf: RunConfig, plan: FaultPlan, start: int) -> None:
-    k = start - 1
-    while (tie := _next_trigger(box, logic.tie_key, k, n_ticks, plant_eos)) is not None:
-        k = tie.tick
-        realtime_fault(plan, out.node.process, k, start)
-        if logic.needs(k) is None:
-            continue
-        box.now = tie.t
-        msgs = {key: m for key in logic.inputs() if (m := box.latest(key))}
-        msgs[logic.tie_key] = tie
-        box.forget_before(k)
-        send_fates(box, out, k)
-        for o in logic.step(k, msgs):
-            out.send(o)
+    RealtimeDriver(logic, logic.tie_key, box, out, n_ticks, plant_eos, plan, start).run()
 
 
 def _watch_generators(node: Node, area_id: str, gens: list[str],

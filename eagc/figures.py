@@ -9,8 +9,10 @@ import numpy as np
 
 
 def plot_run(traj: dict[str, np.ndarray], path: Path, *, title: str, f_base_hz: float,
-             s_base_mva: float, gen_ids: list[Any], area_ids: list[Any]) -> Path:
-    """Generator frequencies, tie-line deviations, interaction variables and controls."""
+             s_base_mva: float, gen_ids: list[Any], area_ids: list[Any],
+             faults: tuple = ()) -> Path:
+    """Generator frequencies, tie-line deviations, interaction variables and controls;
+    the time each faulted process was gone shaded (a gap in a line: nothing was sent)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -31,6 +33,12 @@ def plot_run(traj: dict[str, np.ndarray], path: Path, *, title: str, f_base_hz: 
     ax[0, 1].set_ylabel("tie-line export deviation (MW)")
     ax[1, 0].set_ylabel("interaction variable (pu·s)")
     ax[1, 1].set_ylabel("power command v (MW)")
+    colors = ("tab:red", "tab:purple", "tab:brown", "tab:olive")
+    for j, f in enumerate(faults):
+        end = f.restart_at if f.restart_at is not None else t[-1]
+        for a in ax.ravel():
+            a.axvspan(f.kill_at, end, color=colors[j % len(colors)], alpha=0.12,
+                      label=f"{f.process} gone" if a is ax[0, 0] else None)
     for a in ax.ravel():
         a.grid(alpha=0.3)
         a.legend(fontsize=7, loc="best")

@@ -147,9 +147,8 @@ def _monitor(children: dict[str, Child], lq: queue.Queue, gq: queue.Queue, eq: q
                 restarted_ns[name] = time.time_ns()
                 restart(name, k)
         for who, t_ns in list(vanished.items()):
-            if (who in finished or (who in plan.ticks and who not in faulted)
-                    or t_ns < restarted_ns.get(who, 0) or who in pending):
-                del vanished[who]  # ended, or its scheduled fault (seen by its exit code)
+            if who in finished or (who in plan.ticks and t_ns < restarted_ns.get(who, 1 << 62)):
+                del vanished[who]  # ended, or the life its scheduled fault ends (exit code)
             elif time.time_ns() - t_ns > grace_s * 1e9:
                 children[who].proc.join(2.0)
                 code = children[who].proc.exitcode
@@ -207,13 +206,14 @@ def _drain(q: queue.Queue, fn) -> None:
 
 
 def _stop_all(children: dict[str, Child], grace_s: float = 5.0) -> None:
-    """SIGINT to every live child (the recorder last, so it records their ends), then wait."""
+    """SIGTERM to every live child (the recorder last, so it records their ends), then wait.
+    A running process takes it like Ctrl-C; one still starting up just ends, silently."""
     order = [c for n, c in children.items() if n != "recorder"]
     if "recorder" in children:
         order.append(children["recorder"])
     for c in order:
         if c.proc.is_alive():
-            os.kill(c.proc.pid, signal.SIGINT)
+            os.kill(c.proc.pid, signal.SIGTERM)
         if c.name == "recorder":
             c.proc.join(grace_s)
     deadline = time.monotonic() + grace_s

@@ -4,8 +4,9 @@ Each generator's agent gets only its own measurements (``meas``); each area's ag
 tie-line and frequency measurement (``tie``). Controls are applied with zero-order hold.
 Lock-step: tick k+1 is computed only when every live generator agent's u(k) has arrived;
 at the tick a faulted agent is restarted, the plant waits for it to be back. Real time:
-ticks are paced by the wall clock (``speed`` times faster), the latest u of each generator
-is applied, late or not. A generator whose u is stale falls back to primary control.
+ticks are paced by the wall clock (``speed`` times faster); after publishing tick k the
+plant waits for the u(k) until it must integrate [t_k, t_k+1] to be on time, then applies
+the newest u of each generator, late or not. A generator whose u is stale falls back to primary control.
 """
 
 from __future__ import annotations
@@ -31,7 +32,8 @@ from wire.transport import Node
 
 def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
     case = load_case(conf.case, conf.scenario)
-    with Node(conf.endpoint, conf.run_id, "plant", auth_key=conf.auth_key) as node:
+    with Node(conf.endpoint, conf.run_id, "plant", auth_key=conf.auth_key,
+              express=conf.clock == "realtime") as node:
         out = Outbox(node, conf)
         logic = PlantLogic(case, out.keys)
         n_ticks = round((conf.duration or case.scenario.duration_s) / logic.tick)
@@ -50,6 +52,7 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
         peers = [p for p in process_names(logic.gens, logic.areas) if p != "plant"]
         wait_for_peers(node, peers + (["recorder"] if wait_for_recorder else []))
         wall0 = time.monotonic()
+        step_s = 1e-3  # longest integration step so far (real time keeps room for it)
         for k in range(n_ticks + 1):
             box.now = k * logic.tick
             if conf.clock == "realtime":
@@ -61,20 +64,27 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
             for o in outs:
                 out.send(o)
             if conf.clock == "lockstep":
-                physical = {key: box.take(key, tick)
-                            for key, tick in plan.live_needs(logic.needs(k))}
+                physical = box.take_all(plan.live_needs(logic.needs(k)))
                 msgs, fates = receive(inbox, physical, logic.inputs(), k,
                                       lambda key: out.keys.fate("plant", key))
                 for o in fates:
                     out.send(o)
                 logic.apply(msgs, k)
             else:
+                # wait (GIL free, so arrivals are filed at once) for this tick's u until the
+                # integration of [t_k, t_k+1] must start to end in time; then the newest
+                if k < n_ticks:
+                    start_by = wall0 + (k + 1) * logic.tick / conf.speed - 2 * step_s
+                    box.wait_for([(key, k) for key, _ in plan.live_needs(logic.needs(k))],
+                                 start_by - time.monotonic())
                 box.drain()
                 send_fates(box, out, k)
                 logic.apply({key: m for key in logic.u_keys if (m := box.latest(key))}, k)
                 box.forget_before(k)
             if k < n_ticks:
+                t0 = time.monotonic()
                 logic.advance()
+                step_s = max(step_s, time.monotonic() - t0) if k > 2 else 1e-3
         out.end_of_stream(rejected_counts(box, inbox))
         if conf.latency_log and box.arrivals is not None:
             _write_latencies(conf.latency_log, logic.u_keys, box.arrivals, published_ns)

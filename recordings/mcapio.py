@@ -128,13 +128,14 @@ def open_recording(path: Path) -> Recording:
 
 
 def iter_messages(path: Path) -> Iterator[tuple[str, bytes, int, int, int]]:
-    """(key, payload, log_time, publish_time, sequence) of every message, in log-time order."""
+    """(key, payload, log_time, publish_time, sequence) of every message, in the order it
+    was recorded (the recorder writes as messages arrive: log-time order)."""
     path = Path(path)
     _check_file(path)
     try:
         with open(path, "rb") as fh:
             reader = make_reader(fh)
-            for _, channel, message in reader.iter_messages(log_time_order=True):
+            for _, channel, message in reader.iter_messages(log_time_order=False):
                 yield (channel.topic, message.data, message.log_time, message.publish_time,
                        message.sequence)
     except (McapError, EOFError, ValueError, OSError, struct.error) as exc:

@@ -11,6 +11,7 @@ count and that many messages have arrived from it, or on SIGINT/SIGTERM.
 from __future__ import annotations
 
 import json
+import os
 import queue
 import subprocess
 import time
@@ -63,8 +64,15 @@ def describe(sink: McapSink, case, scenario: str | None, impairments: dict | Non
         sink.attach(path.name, path.read_bytes(), now)
 
 
+RECORDER_NICE = 10  # scheduling niceness of the recorder process
+
+
 def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
          drain_timeout_s: float = 10.0) -> int:
+    try:  # it only has to keep up: the control processes get the CPU first
+        os.nice(RECORDER_NICE)
+    except OSError:
+        pass
     case = load_case(conf.case, conf.scenario)
     names = expected or process_names([str(g) for g in case.gens.ids],
                                       [str(a) for a in case.areas.ids])

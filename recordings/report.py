@@ -14,7 +14,7 @@ from eagc.metrics import case_summary
 from recordings.mcapio import Recording, case_from_recording, iter_messages, open_recording
 from recordings.trajectory import trajectories
 from topology.case import Case
-from wire.protocol import MessageError, decode
+from wire.protocol import Message, MessageError, decode
 
 
 @dataclass
@@ -23,6 +23,7 @@ class LoadedRun:
     case: Case
     messages: list[tuple[str, bytes, int, int, int]]
     traj: dict[str, np.ndarray]
+    decoded: list[tuple[str, Message | None]] | None = None  # the payloads, decoded once
 
     @property
     def control(self) -> str:
@@ -37,7 +38,15 @@ def load_run(path: Path, case: Case | None = None) -> LoadedRun:
     rec = open_recording(Path(path))
     case = case or case_from_recording(rec)
     msgs = list(iter_messages(Path(path)))
-    return LoadedRun(rec, case, msgs, trajectories(case, ((k, d) for k, d, *_ in msgs)))
+    decoded = [(k, _decode_or_none(d)) for k, d, *_ in msgs]
+    return LoadedRun(rec, case, msgs, trajectories(case, decoded), decoded)
+
+
+def _decode_or_none(data: bytes) -> Message | None:
+    try:
+        return decode(data)
+    except MessageError:
+        return None
 
 
 def message_accounting(messages, faulted: tuple[str, ...] = ()) -> dict[str, Any]:
@@ -59,8 +68,10 @@ def message_accounting(messages, faulted: tuple[str, ...] = ()) -> dict[str, Any
     for key, data, *_ in messages:
         rel = key.split("/", 2)[2] if key.count("/") >= 2 else key
         try:
-            msg = decode(data)
+            msg = data if isinstance(data, Message) or data is None else decode(data)
         except MessageError:
+            msg = None
+        if msg is None:
             undecodable += 1
             continue
         if msg.kind == "eos":
@@ -96,6 +107,7 @@ def message_accounting(messages, faulted: tuple[str, ...] = ()) -> dict[str, Any
 def run_summary(run: LoadedRun) -> dict[str, Any]:
     """summary.json of a recorded run (the keys of ``eagc simulate``)."""
     out = case_summary(run.traj, run.case, run.control, run.duration_s)
+    gone = tuple(f.process for f in run.case.scenario.faults if f.restart_at is None)
     out["messages"] = message_accounting(
-        run.messages, tuple(f.process for f in run.case.scenario.faults if f.restart_at is None))
+        run.decoded if run.decoded is not None else run.messages, gone)
     return out

@@ -16,17 +16,24 @@ from topology.case import Case
 from wire.protocol import Message, MessageError, decode
 
 
-def trajectories(case: Case, messages: Iterable[tuple[str, bytes]]) -> dict[str, np.ndarray]:
-    """Per-tick arrays from (key, payload) pairs of one run."""
+def trajectories(case: Case, messages: Iterable[tuple[str, bytes | Message | None]]
+                 ) -> dict[str, np.ndarray]:
+    """Per-tick arrays from (key, payload) pairs of one run (payloads may come decoded;
+    None stands for one that did not decode)."""
     gens = [str(g) for g in case.gens.ids]
     areas = [str(a) for a in case.areas.ids]
     gi = {g: i for i, g in enumerate(gens)}
     ai = {a: i for i, a in enumerate(areas)}
     rows: dict[str, dict[int, Message]] = {}
     for key, data in messages:
-        try:
-            msg = decode(data)
-        except MessageError:
+        if isinstance(data, Message) or data is None:
+            msg = data
+        else:
+            try:
+                msg = decode(data)
+            except MessageError:
+                continue
+        if msg is None:
             continue
         rows.setdefault(key, {})[msg.tick] = msg
     grid = rows.get(next((k for k in rows if k.endswith("/plant/grid/grid")), ""), {})

@@ -413,3 +413,21 @@ def test_realtime_mailbox_holds_a_delayed_message_for_its_wall_clock_delay():
     assert box.latest(KEYS.u("G1")) is None  # dropped
     fates = {key: f for key, _, f in box.take_fates()}
     assert fates[KEYS.zc("G1")].delay_s == 0.4 and fates[KEYS.u("G1")].dropped
+
+
+def test_coordinator_restarted_takes_over_again(tmp_path):
+    sc = "five_bus_area_coordinator_faults"  # area 1 gone 20-30 s, coordinator 40-50 s
+    path = tmp_path / "run.mcap"
+    record_in_process(load_case("five_bus", sc), "eagc", path, scenario=sc)
+    m = messages(path)
+    us = {x.tick: x.val for x in m["system/coordinator/us/2"]}
+    assert not [k for k in us if 2000 <= k < 2500]  # nothing while it is gone
+    assert min(k for k in us if k >= 2500) == 2500  # back at its restart tick
+    # v_s is back after the restart and the system returns to its steady state (unique)
+    assert us[2500]["v_s"] != 0.0
+    assert us[2950]["z_s"] == pytest.approx(us[1950]["z_s"], rel=0.02)
+    assert us[2950]["v_s"] == pytest.approx(us[1950]["v_s"], rel=0.02)
+    t, f = freq_dev_mhz(path)
+    original = _peak(t, f, 1.0, 20.0)
+    assert _peak(t, f, 40.0, 60.0) < 0.2 * original
+    assert _peak(t, f, 58.0, 60.0) < 1.0

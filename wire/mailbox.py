@@ -13,6 +13,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import queue
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -35,8 +36,14 @@ class WaitTimeoutError(RuntimeError):
 
 
 class Mailbox:
-    def __init__(self, q: queue.Queue, timeout_s: float = 30.0, auth_key: str | None = None):
-        self.q = q
+    """Filed messages of one process. Zenoh callbacks deliver with ``put`` (any thread);
+    the shell reads under the same lock. ``on_filed`` (optional) is called, under the lock,
+    after every delivery: a reactive shell computes its next tick right there, in the
+    callback, instead of waking its main thread."""
+
+    def __init__(self, q: queue.Queue | None = None, timeout_s: float = 30.0,
+                 auth_key: str | None = None):
+        self.q = q  # optional: samples queued elsewhere, filed on drain/pump (tests)
         self.auth_key = auth_key  # with a key, unsigned and forged payloads are rejected
         self.timeout_s = timeout_s
         self._box: dict[tuple[str, int], Message] = {}
@@ -55,25 +62,59 @@ class Mailbox:
         self._order = itertools.count()
         self.fates: list[tuple[str, Message, Fate]] = []
         self.arrivals: list[tuple[str, int, int]] | None = None  # (key, tick, receive ns)
+        self.lock = threading.Condition(threading.RLock())
+        self._filed = 0  # deliveries so far (pump waits for this to change)
+        self._want: list[tuple[str, int]] | None = None  # what take_all waits for
+        self.on_filed: Callable[[], None] | None = None
+
+    def put(self, item: Received) -> None:
+        """File one received sample (called by the Zenoh subscriber callbacks)."""
+        with self.lock:
+            self._file(item)
+            if self._held:
+                self._release()
+            self._after_filing()
+
+    def _after_filing(self) -> None:
+        if self.on_filed is not None:
+            self.on_filed()
+        want = self._want
+        if want is None or all(w in self._box for w in want):
+            self.lock.notify_all()  # one wake-up when everything waited for is there
+
+    def _pull(self) -> None:
+        """File what is queued in ``q`` (when a queue feeds this mailbox)."""
+        if self.q is None:
+            return
+        while True:
+            try:
+                item = self.q.get_nowait()
+            except queue.Empty:
+                return
+            self._file(item)
 
     def pump(self, block: bool = True, timeout: float | None = None) -> bool:
-        """File one queued sample (waiting up to ``timeout`` if ``block``); False if none came."""
-        if block and self._held:  # wake up when the next held-back message is due
-            wait = max(0.0, self._held[0][0] - self.clock())
-            timeout = wait if timeout is None else min(timeout, wait)
-        try:
-            item: Received = self.q.get(block=block, timeout=timeout)
-        except queue.Empty:
+        """Wait (if ``block``, up to ``timeout``) until something new has been delivered;
+        False if nothing came."""
+        with self.lock:
+            seen = self._filed
+            self._pull()
             self._release()
-            return False
-        self._file(item)
-        return True
+            if self._filed != seen or not block:
+                return self._filed != seen
+            if self._held:  # wake up when the next held-back message is due
+                wait = max(0.0, self._held[0][0] - self.clock())
+                timeout = wait if timeout is None else min(timeout, wait)
+            self.lock.wait(timeout)
+            self._pull()
+            self._release()
+            return self._filed != seen
 
     def drain(self) -> None:
-        """File everything queued now, without waiting."""
-        while self.pump(block=False):
-            pass
-        self._release()
+        """Deliver what has arrived or is due now, without waiting."""
+        with self.lock:
+            self._pull()
+            self._release()
 
     def _release(self) -> None:
         """Deliver the held-back messages whose delay has passed."""
@@ -123,6 +164,7 @@ class Mailbox:
             self.rejected[OUTSIDE_WINDOW] += 1
             return
         self.received += 1
+        self._filed += 1
         self._box[(key, msg.tick)] = msg
         old = self._latest.get(key)
         if old is None or msg.tick >= old.tick:
@@ -133,18 +175,56 @@ class Mailbox:
         return self._latest_raw.get(key)
 
     def take_fates(self) -> list[tuple[str, Message, Fate]]:
-        out, self.fates = self.fates, []
+        with self.lock:
+            out, self.fates = self.fates, []
         return out
+
+    def take_all(self, need: list[tuple[str, int]]) -> dict[str, Message]:
+        """The messages of every (key, tick) in ``need``, waiting until all are there
+        (lock-step; the callbacks wake this thread once, when the set is complete)."""
+        deadline = time.monotonic() + self.timeout_s
+        with self.lock:
+            self._pull()
+            while missing := [w for w in need if w not in self._box]:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    self._want = None
+                    key, tick = missing[0]
+                    raise WaitTimeoutError(f"no message on {key} for tick {tick} within "
+                                           f"{self.timeout_s:g} s")
+                self._want = need
+                self.lock.wait(min(left, 0.5))
+                self._pull()
+            self._want = None
+            return {key: self._box.pop((key, tick)) for key, tick in need}
+
+    def wait_for(self, need: list[tuple[str, int]], timeout_s: float) -> bool:
+        """Real time: wait up to ``timeout_s`` until every (key, tick) of ``need`` is there
+        (nothing is removed); False if the time ran out first."""
+        deadline = time.monotonic() + timeout_s
+        with self.lock:
+            self._pull()
+            while any(w not in self._box for w in need):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    self._want = None
+                    return False
+                self._want = need
+                self.lock.wait(left)
+                self._pull()
+            self._want = None
+            return True
 
     def take(self, key: str, tick: int) -> Message:
         """The message on ``key`` for ``tick``, waiting for it (lock-step)."""
-        deadline = time.monotonic() + self.timeout_s
-        while (key, tick) not in self._box:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise WaitTimeoutError(f"no message on {key} for tick {tick} within {self.timeout_s:g} s")
-            self.pump(timeout=min(left, 0.5))
-        return self._box.pop((key, tick))
+        return self.take_all([(key, tick)])[key]
+
+    def pop_ready(self, need: list[tuple[str, int]]) -> dict[str, Message] | None:
+        """All of ``need`` if every one is there (removed from the box), else None."""
+        with self.lock:
+            if any(w not in self._box for w in need):
+                return None
+            return {key: self._box.pop((key, tick)) for key, tick in need}
 
     def has(self, key: str, tick: int) -> bool:
         return (key, tick) in self._box
@@ -155,8 +235,9 @@ class Mailbox:
 
     def forget_before(self, tick: int) -> None:
         """Drop filed messages older than ``tick`` (real time keeps only what is current)."""
-        for k in [k for k in self._box if k[1] < tick]:
-            del self._box[k]
+        with self.lock:
+            for k in [k for k in self._box if k[1] < tick]:
+                del self._box[k]
 
 
 def _reason(text: str) -> str:

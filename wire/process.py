@@ -7,6 +7,7 @@ import queue
 import resource
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -117,27 +118,131 @@ class Outbox:
         self.node.put(key, self.numbers.end_of_stream(key, rejected))
 
 
+class LockstepDriver:
+    """Lock-step semantics run where the messages arrive: every delivery to the mailbox
+    (a Zenoh callback) lets the logic compute as many ticks as its inputs allow, so a tick
+    costs no hand-over to another thread. Ticks start..n_ticks, exactly the messages needed
+    from live senders; at its scheduled fault tick the process kills itself."""
+
+    def __init__(self, logic, box: Mailbox, outbox: Outbox, n_ticks: int,
+                 inbox: ImpairedInbox | None = None, plan: FaultPlan | None = None,
+                 start: int = 0):
+        self.logic, self.box, self.outbox, self.n_ticks = logic, box, outbox, n_ticks
+        self.inbox, self.plan, self.start = inbox, plan or FaultPlan({}), start
+        self.receiver = outbox.node.process
+        self.kill = self.plan.kill_tick(self.receiver)
+        self.k = start
+        self.done = threading.Event()
+        self.error: BaseException | None = None
+        self.missing: list[tuple[str, int]] = []
+        self.progress = time.monotonic()
+
+    def advance(self) -> None:
+        """Compute every tick whose inputs are all there (called under the mailbox lock)."""
+        if self.done.is_set():
+            return
+        logic, box = self.logic, self.box
+        try:
+            while self.k <= self.n_ticks:
+                k = self.k
+                if k == self.kill:
+                    die()
+                need = logic.needs(k)
+                if need is not None:
+                    need = self.plan.live_needs(need, self.start)
+                    physical = box.pop_ready(need)
+                    if physical is None:
+                        self.missing = need
+                        return
+                    box.now = k * logic.per.tick
+                    msgs, fates = receive(self.inbox, physical, logic.inputs(), k,
+                                          lambda key: self.outbox.keys.fate(self.receiver, key))
+                    for out in (*fates, *logic.step(k, msgs)):
+                        self.outbox.send(out)
+                self.k += 1
+                self.progress = time.monotonic()
+            self.done.set()
+        except BaseException as exc:  # handed to the main thread, which raises it
+            self.error = exc
+            self.done.set()
+
+    def run(self) -> None:
+        """Drive to the end; a tick that gets no input for ``timeout_s`` is an error."""
+        box = self.box
+        with box.lock:
+            box.on_filed = self.advance
+            self.advance()
+        try:
+            while not self.done.wait(0.25):
+                if time.monotonic() - self.progress > box.timeout_s:
+                    with box.lock:
+                        gone = [w for w in self.missing if not box.has(*w)]
+                    key, tick = gone[0] if gone else ("?", self.k)
+                    raise WaitTimeoutError(f"no message on {key} for tick {tick} within "
+                                           f"{box.timeout_s:g} s")
+        finally:
+            with box.lock:
+                box.on_filed = None
+        if self.error is not None:
+            raise self.error
+
+
 def run_lockstep(logic, box: Mailbox, outbox: Outbox, n_ticks: int,
                  inbox: ImpairedInbox | None = None, plan: FaultPlan | None = None,
                  start: int = 0) -> None:
-    """Drive a logic object through ticks start..n_ticks: take exactly the messages it needs
-    from live senders (they all arrive), let the impairment layer decide which are usable,
-    step, publish. At its scheduled fault tick the process kills itself."""
-    receiver = outbox.node.process
-    plan = plan or FaultPlan({})
-    kill = plan.kill_tick(receiver)
-    for k in range(start, n_ticks + 1):
-        if k == kill:
-            die()
-        need = logic.needs(k)
-        if need is None:
-            continue
-        box.now = k * logic.per.tick
-        physical = {key: box.take(key, tick) for key, tick in plan.live_needs(need, start)}
-        msgs, fates = receive(inbox, physical, logic.inputs(), k,
-                              lambda key: outbox.keys.fate(receiver, key))
-        for out in (*fates, *logic.step(k, msgs)):
-            outbox.send(out)
+    """Drive a logic object through ticks start..n_ticks in lock-step (``LockstepDriver``)."""
+    LockstepDriver(logic, box, outbox, n_ticks, inbox, plan, start).run()
+
+
+class RealtimeDriver:
+    """Real time, also run where the messages arrive: on each newer message on the trigger
+    key the logic computes that tick (if it acts then) with the newest of its other inputs.
+    Ends after the last tick or when the plant's end of stream arrives."""
+
+    def __init__(self, logic, trigger: str, box: Mailbox, outbox: Outbox, n_ticks: int,
+                 plant_eos: str, plan: FaultPlan, start: int):
+        self.logic, self.trigger, self.box, self.outbox = logic, trigger, box, outbox
+        self.n_ticks, self.plant_eos, self.plan, self.start = n_ticks, plant_eos, plan, start
+        self.k = start - 1
+        self.done = threading.Event()
+        self.error: BaseException | None = None
+
+    def advance(self) -> None:
+        if self.done.is_set():
+            return
+        box, logic = self.box, self.logic
+        try:
+            m = box.latest(self.trigger)
+            if m is not None and m.tick > self.k:
+                k = self.k = m.tick
+                realtime_fault(self.plan, self.outbox.node.process, k, self.start)
+                if logic.needs(k) is not None:
+                    box.now = m.t
+                    msgs = {key: x for key in logic.inputs() if (x := box.latest(key))}
+                    msgs[self.trigger] = m
+                    box.forget_before(k)
+                    send_fates(box, self.outbox, k)
+                    for o in logic.step(k, msgs):
+                        self.outbox.send(o)
+            if self.k >= self.n_ticks or box.latest(self.plant_eos) is not None:
+                self.done.set()
+        except BaseException as exc:
+            self.error = exc
+            self.done.set()
+
+    def run(self) -> None:
+        box = self.box
+        with box.lock:
+            box.on_filed = self.advance
+            self.advance()
+        try:
+            while not self.done.wait(0.25):
+                pass
+        finally:
+            with box.lock:
+                box.on_filed = None
+        if self.error is not None:
+            raise self.error
 
 
 def send_fates(box: Mailbox, outbox: Outbox, k: int) -> None:
@@ -156,11 +261,12 @@ def rejected_counts(box: Mailbox, inbox: ImpairedInbox | None) -> dict[str, int]
 
 
 def subscribe_inputs(node: Node, keys: list[str], timeout_s: float) -> Mailbox:
-    """One queue for all of a process's inputs, and its mailbox (authenticating if the run is)."""
-    q: queue.Queue = queue.Queue()
+    """A process's mailbox, filled straight from the subscriber callbacks of all its inputs
+    (authenticating if the run is)."""
+    box = Mailbox(None, timeout_s, node.auth_key)
     for key in keys:
-        node.subscribe(key, q)
-    return Mailbox(q, timeout_s, node.auth_key)
+        node.subscribe(key, box)  # type: ignore[arg-type]
+    return box
 
 
 def serve(conf: RunConfig, process: str, build, realtime, watch=None,
@@ -175,7 +281,8 @@ def serve(conf: RunConfig, process: str, build, realtime, watch=None,
     Every process answers queries for the last payload it received on each of its inputs.
     """
     start = resume or 0
-    with Node(conf.endpoint, conf.run_id, process, auth_key=conf.auth_key) as node:
+    with Node(conf.endpoint, conf.run_id, process, auth_key=conf.auth_key,
+              express=conf.clock == "realtime") as node:
         out = Outbox(node, conf, start)
         logic, n_ticks = build(out.keys)
         plant_eos = out.keys.eos("plant")

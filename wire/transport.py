@@ -72,9 +72,12 @@ class Node:
     """One process's Zenoh session with its publishers, subscriptions and liveliness token."""
 
     def __init__(self, endpoint: str, run_id: str, process: str, mode: str = "peer",
-                 auth_key: str | None = None):
+                 auth_key: str | None = None, express: bool = False):
         self.run_id = check_id("run id", run_id)
         self.process = process
+        # express: every put leaves at once (real time: latency); otherwise Zenoh batches
+        # what is queued (lock-step: throughput, measured faster on two cores)
+        self.express = express
         self.auth_key = auth_key  # sign every put with HMAC-SHA256 (wire.auth)
         self.session = zenoh.open(session_config(connect=[endpoint], mode=mode))
         self._pubs: dict[str, zenoh.Publisher] = {}
@@ -119,7 +122,7 @@ class Node:
         pub = self._pubs.get(key)
         if pub is None:
             pub = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK, express=False,
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=self.express,
                 reliability=zenoh.Reliability.RELIABLE)
             self._pubs[key] = pub
         attachment = tag(self.auth_key, key, data) if self.auth_key else None

@@ -122,7 +122,7 @@ def plot(args: argparse.Namespace) -> int:
     case = run.case
     plot_run(run.traj, args.output, title=f"{case.name} — {run.control}",
              f_base_hz=case.f_base_hz, s_base_mva=case.s_base_mva, gen_ids=case.gens.ids,
-             area_ids=case.areas.ids)
+             area_ids=case.areas.ids, faults=case.scenario.faults)
     print(f"wrote {args.output}")
     return 0
 
