@@ -28,7 +28,7 @@ class Periods:
     area: int
     system: int
     agc: int
-    stale: int = 5  # time to live of a message, in periods of the layer that uses it
+    stale: int = 10  # time to live of a message, in periods of the layer that uses it
     decay_s: float = 1.0  # time constant of a stale command's decay to zero, s
 
     def ttl(self, period: int) -> float:

@@ -243,32 +243,34 @@ def test_dead_generator_agent_plant_falls_back_and_area_redistributes(tmp_path, 
 
 
 def test_dead_area_agent_generators_keep_local_control_and_recover(tmp_path, clean):
-    sc = scenario(tmp_path, [{"process": "area/1", "kill_at": 20.0, "restart_at": 30.0}],
+    sc = scenario(tmp_path, [{"process": "area/1", "kill_at": 10.0, "restart_at": 30.0}],
                   duration=45.0)
     case = load_case("five_bus", sc)
     path = tmp_path / "run.mcap"
     record_in_process(case, "eagc", path, scenario=sc)
     m = messages(path)
-    assert not [x for x in m["area/1/zr"] if 1000 <= x.tick < 1500]
+    kill, back = 500, 1500  # ticks
+    assert not [x for x in m["area/1/zr"] if kill <= x.tick < back]
     # G1 and G2 keep sending u (local control) while the area is gone
     assert {x.tick for x in m["gen/G1/u"]} == set(range(2251))
     # ... and their command from the area decays (v_applied = commanded power)
     zc = {x.tick: x.val["v_applied"] for x in m["gen/G1/zc"]}
-    assert abs(zc[1495]) < 0.05 * abs(zc[995])
+    assert abs(zc[back - 5]) < 0.05 * abs(zc[kill - 5])
     # the coordinator leaves area 1 out once its z_r is stale: v_s = 0 for it
     us1 = {x.tick: x.val["v_s"] for x in m["system/coordinator/us/1"]}
-    assert us1[1450] == 0.0 and us1[950] != 0.0
+    ttl = round(case.control["stale_periods"] * 1.0 / TICK)
+    assert us1[kill - 50] != 0.0 and us1[kill + ttl + 50] == 0.0
     # the restarted area continues its tie-line integral from its last z_r
     zr = m["area/1/zr"]
-    last = [x for x in zr if x.tick < 1000][-1].val["tie_integral"]
-    first = next(x for x in zr if x.tick >= 1500).val["tie_integral"]
+    last = [x for x in zr if x.tick < kill][-1].val["tie_integral"]
+    first = next(x for x in zr if x.tick >= back).val["tie_integral"]
     tie = {x.tick: x.val["tie_export"] for x in m["plant/1/tie"]}
-    one_period = 0.1 * (tie[1500] - tie[0])  # what the restarted area integrates itself
+    one_period = 0.1 * (tie[back] - tie[0])  # what the restarted area integrates itself
     assert abs(one_period) > 2 * abs(last)  # so a start from zero would be far off
     assert first - one_period == pytest.approx(last, abs=1e-6)
     t, f = freq_dev_mhz(path)
-    original = _peak(t, f, 1.0, 20.0)
-    assert _peak(t, f, 20.0, 45.0) < original
+    original = _peak(t, f, 1.0, 10.0)
+    assert _peak(t, f, 10.0, 45.0) < original
     assert _peak(t, f, 43.0, 45.0) < 1.0
 
 

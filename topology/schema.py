@@ -119,7 +119,7 @@ TABLES: dict[str, tuple[Field, ...]] = {
         _f("agc_period_s", NUM, "s", 2.0, ">0", "conventional AGC cycle"),
         _f("plant_substeps", int, "-", 4, ">0", "integrator steps per base period"),
         _f("u_max", NUM, "pu speed", 0.1, ">0", "saturation of the composite u_AGC"),
-        _f("stale_periods", int, "-", 5, ">0",
+        _f("stale_periods", int, "-", 10, ">0",
            "time to live of every message, in periods of the layer that uses it"),
         _f("stale_decay_s", NUM, "s", 1.0, ">0",
            "time constant with which a stale command decays to zero"),
