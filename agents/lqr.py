@@ -16,15 +16,12 @@ import numpy as np
 def integrator_lqr_gain(q: float, r_weights: np.ndarray) -> np.ndarray:
     """Gains K (shape (N,)) of  min int(q z^2 + v^T R v) dt  s.t.  dz/dt = sum(v).
 
-    Solved with scipy.linalg.solve_continuous_are; the closed loop is dz/dt = -sum(K) z.
+    The Riccati equation is scalar here, 0 = q - P^2 sum(1/R_i), so P = sqrt(q / sum(1/R_i))
+    and K_i = P / R_i: solved in closed form (no scipy in the agent processes; tests check
+    it against scipy.linalg.solve_continuous_are). The closed loop is dz/dt = -sum(K) z.
     """
-    from scipy.linalg import solve_continuous_are  # here: generator agents never need scipy
-
     r_weights = np.asarray(r_weights, float)
     if q <= 0 or np.any(r_weights <= 0):
         raise ValueError(f"LQR weights must be positive (Q={q}, R={r_weights.tolist()})")
-    n = len(r_weights)
-    a = np.zeros((1, 1))
-    b = np.ones((1, n))
-    P = solve_continuous_are(a, b, np.array([[q]]), np.diag(r_weights))
-    return (np.diag(1.0 / r_weights) @ b.T @ P).ravel()
+    p = np.sqrt(q / np.sum(1.0 / r_weights))
+    return p / r_weights

@@ -19,15 +19,11 @@ import queue
 import secrets
 import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from agents.process import area_main, gen_main
-from coordinator.process import main as coordinator_main
-from plant_sim.process import main as plant_main
-from recordings.recorder import main as recorder_main
-from recordings.report import load_run, run_summary
 from topology import load_case
 from topology.case import Case
 from wire.faults import FaultPlan
@@ -49,20 +45,25 @@ def new_run_id(case: str, control: str) -> str:
 
 def _targets(conf: RunConfig, case: Case, mcap_path: Path) -> list[tuple[str, tuple]]:
     """(process name, (entry function, args...)) in start order: recorder first, plant last."""
-    out: list[tuple[str, tuple]] = [("recorder", (recorder_main, conf, str(mcap_path)))]
-    out.append(("coordinator", (coordinator_main, conf)))
-    out += [(f"area/{a}", (area_main, conf, str(a))) for a in case.areas.ids]
-    out += [(f"gen/{g}", (gen_main, conf, str(g))) for g in case.gens.ids]
-    out.append(("plant", (plant_main, conf)))
+    out: list[tuple[str, tuple]] = [("recorder", (RECORDER, conf, str(mcap_path)))]
+    out.append(("coordinator", (COORDINATOR, conf)))
+    out += [(f"area/{a}", (AREA, conf, str(a))) for a in case.areas.ids]
+    out += [(f"gen/{g}", (GEN, conf, str(g))) for g in case.gens.ids]
+    out.append(("plant", (PLANT, conf)))
     return out
 
 
+# entry points by name: each process imports its own code, the launcher none of it
+PLANT, GEN, AREA = "plant_sim.process:main", "agents.process:gen_main", "agents.process:area_main"
+COORDINATOR, RECORDER = "coordinator.process:main", "recordings.recorder:main"
+
+
 def _restart_target(conf: RunConfig, name: str, resume: int) -> tuple:
-    """(entry function, args...) of a faulted process started again at tick ``resume``."""
+    """(entry point, args...) of a faulted process started again at tick ``resume``."""
     if name == "coordinator":
-        return (coordinator_main, conf, resume)
+        return (COORDINATOR, conf, resume)
     layer, _, ident = name.partition("/")
-    return (gen_main if layer == "gen" else area_main, conf, ident, resume)
+    return (GEN if layer == "gen" else AREA, conf, ident, resume)
 
 
 def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
@@ -90,6 +91,8 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
 
             for name, (fn, *args) in _targets(conf, case, mcap_path):
                 start(name, fn, *args)
+            # what the summary at the end needs, imported while the run goes
+            threading.Thread(target=_import_for_summary, daemon=True).start()
             if not quiet:
                 print(f"eagc run: {len(children)} processes, run id {conf.run_id}, "
                       f"endpoint {conf.endpoint}", file=sys.stderr, flush=True)
@@ -103,6 +106,8 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
         if router is not None:
             router.close()
     if status == 0:
+        from recordings.report import load_run, run_summary
+
         summary = run_summary(load_run(mcap_path, case))
         summary["wall_s"] = round(time.monotonic() - t_start, 3)
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -114,6 +119,12 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
     elif status != 130:
         print(f"eagc run: failed; the recording so far is in {mcap_path}", file=sys.stderr)
     return status
+
+
+def _import_for_summary() -> None:
+    import scipy.signal  # noqa: F401
+
+    import recordings.report  # noqa: F401
 
 
 def _monitor(children: dict[str, Child], lq: queue.Queue, gq: queue.Queue, eq: queue.Queue,

@@ -9,7 +9,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.signal import butter, sosfiltfilt
 
 OSC_BAND_HZ = (0.5, 5.0)
 OSC_TAIL_FRACTION = 0.2
@@ -35,6 +34,8 @@ def band_rms(x: np.ndarray, dt: float, band: tuple[float, float] = OSC_BAND_HZ,
     x = np.asarray(x, float)
     nyq = 0.5 / dt
     hi = min(band[1], 0.95 * nyq)
+    from scipy.signal import butter, sosfiltfilt  # here: importing scipy.signal takes 0.5 s
+
     sos = butter(4, [band[0] / nyq, hi / nyq], btype="bandpass", output="sos")
     y = sosfiltfilt(sos, x - x.mean(axis=0), axis=0)
     start = round((1 - tail) * len(y))

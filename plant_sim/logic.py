@@ -40,6 +40,11 @@ class PlantLogic:
         return list(self.u_keys)
 
     def measure(self, k: int) -> list[Out]:
+        """Everything published at tick k: ``local`` then ``monitor``."""
+        return self.local(k) + self.monitor(k)
+
+    def local(self, k: int) -> list[Out]:
+        """What the agents act on: each generator's meas, each area's tie measurement."""
         sim, keys, t, ttl = self.sim, self.keys, k * self.tick, self.ttl
         x = sim.x
         gm = generator_measurements(sim.plant, x)
@@ -50,13 +55,17 @@ class PlantLogic:
         out += [Out(keys.tie(a), "tie", k, t, self.tie_ttl, {"tie_export": am.tie_export[j],
                                                     "freq": am.freq[j]})
                 for j, a in enumerate(self.areas)]
-        # the network energy balance does not depend on u: sent before waiting for it
+        return out
+
+    def monitor(self, k: int) -> list[Out]:
+        """Whole-plant monitoring values of tick k (computed while the agents work: the
+        network energy balance does not depend on u)."""
+        sim, x = self.sim, self.sim.x
         eb = energy_balance(sim.plant, x, sim.derivative(self.u))
-        out.append(Out(keys.grid(), "grid", k, t, ttl, {
+        return [Out(self.keys.grid(), "grid", k, k * self.tick, self.ttl, {
             "load_p": float(np.sum(load_powers(sim.plant, x))),
             "res_p": float(np.sum(res_powers(sim.plant, x))),
-            "energy_residual": eb.residual}))
-        return out
+            "energy_residual": eb.residual})]
 
     def needs(self, k: int) -> list[tuple[str, int]]:
         return [(key, k) for key in self.u_keys]

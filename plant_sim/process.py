@@ -59,9 +59,11 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
                 _sleep_until(wall0 + k * logic.tick / conf.speed)
             elif back := plan.restarting_at(k):
                 rejoins.wait(back)  # a restarted agent must hear tick k
-            outs = logic.measure(k)
+            outs = logic.local(k)
             published_ns.append(time.time_ns())
             for o in outs:
+                out.send(o)
+            for o in logic.monitor(k):  # while the agents work on this tick
                 out.send(o)
             if conf.clock == "lockstep":
                 physical = box.take_all(plan.live_needs(logic.needs(k)))

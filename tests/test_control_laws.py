@@ -25,12 +25,16 @@ weights = st.lists(st.floats(0.05, 20.0), min_size=1, max_size=6)
 
 
 @given(q=st.floats(1e-3, 1e3), r=weights)
-def test_lqr_gain_closed_form(q, r):
-    """With dz/dt = sum(v): P = sqrt(q / sum(1/R)), K_i = P / R_i."""
+def test_lqr_gain_solves_the_riccati_equation(q, r):
+    """The closed form equals scipy's continuous ARE solution K = R^-1 B^T P (A = 0, B = 1^T)."""
+    from scipy.linalg import solve_continuous_are
+
     r = np.array(r)
     k = integrator_lqr_gain(q, r)
+    P = solve_continuous_are(np.zeros((1, 1)), np.ones((1, len(r))), np.array([[q]]),
+                             np.diag(r))
+    assert np.allclose(k, (np.diag(1.0 / r) @ np.ones((len(r), 1)) @ P).ravel(), rtol=1e-6)
     p = np.sqrt(q / np.sum(1 / r))
-    assert np.allclose(k, p / r, rtol=1e-6)
     # the Riccati equation holds and the closed loop dz/dt = -sum(K) z is stable
     assert np.isclose(p * p * np.sum(1 / r), q, rtol=1e-6)
     assert np.sum(k) > 0

@@ -29,10 +29,17 @@ def _raise_interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-def run_process(name: str, fn: Callable[..., int], *args: Any) -> None:
-    """Entry of a spawned process: SIGTERM behaves like SIGINT, errors are one line, exit code set."""
+def run_process(name: str, fn: Callable[..., int] | str, *args: Any) -> None:
+    """Entry of a spawned process: SIGTERM behaves like SIGINT, errors are one line, exit code set.
+
+    ``fn`` may be named as "module:function" (imported here, so the launcher need not)."""
     signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
+        if isinstance(fn, str):
+            import importlib
+
+            module, _, attr = fn.partition(":")
+            fn = getattr(importlib.import_module(module), attr)
         code = fn(*args)
         if os.environ.get("EAGC_CPU_REPORT"):
             ru = resource.getrusage(resource.RUSAGE_SELF)

@@ -40,6 +40,8 @@ def session_config(connect: list[str] | None = None, listen: list[str] | None = 
     conf = zenoh.Config.from_file(base) if base else zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    if mode == "router":  # nothing to scout: do not wait the default 500 ms for it
+        conf.insert_json5("scouting/delay", "0")
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
         conf.insert_json5("connect/timeout_ms", json.dumps(int(_SESSION_TIMEOUT_S * 1000)))
