@@ -24,6 +24,7 @@ lint: setup
 
 bench: setup
 	$(BIN)/python bench/run.py
+	$(BIN)/python bench/distributed.py
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

@@ -94,13 +94,70 @@ def realtime_latency(duration: float, figure: Path | None) -> dict:
         ax.axvline(5000, color="tab:red", ls=":", label="p99 target 5 ms")
         ax.set_xlabel("meas(k) published → u(k) at the plant (µs)")
         ax.set_ylabel("messages")
-        ax.set_title(f"five_bus E-AGC, real time, speed 1, {duration:g} s "
-                     f"({lat.size} control messages, 9 processes, loopback)")
+        ax.set_title(f"five_bus E-AGC, real time x1, {duration:g} s: {lat.size} u messages, "
+                     "9 processes, loopback", fontsize=9)
         ax.legend(fontsize=8)
         fig.tight_layout()
         fig.savefig(figure, dpi=120)
         plt.close(fig)
     return out
+
+
+def _echo(endpoint: str) -> None:
+    """Baseline peer: publishes back every payload it receives."""
+    from wire.transport import Node
+
+    with Node(endpoint, "bench", "echo", express=True) as node:
+        node.subscribe("eagc/bench/ping", _Echo(node))
+        time.sleep(60)
+
+
+class _Echo:
+    def __init__(self, node):
+        self.node = node
+
+    def put(self, item) -> None:
+        self.node.put_bytes("eagc/bench/pong", item.payload)
+
+
+def bare_round_trip(n: int = 400, gap_s: float = 0.02) -> dict:
+    """Baseline: a 100-byte Zenoh round trip between two idle processes (one ping per
+    ``gap_s``, as a tick), the floor of meas -> agent -> u (two hops)."""
+    import multiprocessing as mp
+    import queue
+
+    from wire.transport import Node, free_tcp_endpoint, open_router
+
+    endpoint = free_tcp_endpoint()
+    router = open_router(endpoint)
+    proc = mp.get_context("spawn").Process(target=_echo, args=(endpoint,), daemon=True)
+    proc.start()
+    try:
+        with Node(endpoint, "bench", "ping", express=True) as node:
+            q = node.subscribe("eagc/bench/pong")
+            for _ in range(300):  # until the echo is up
+                node.put_bytes("eagc/bench/ping", b"x")
+                try:
+                    q.get(timeout=0.1)
+                    break
+                except queue.Empty:
+                    continue
+            rtt = []
+            for _ in range(n):
+                time.sleep(gap_s)
+                t0 = time.perf_counter()
+                node.put_bytes("eagc/bench/ping", b"x" * 100)
+                try:
+                    q.get(timeout=1.0)
+                except queue.Empty:
+                    continue
+                rtt.append((time.perf_counter() - t0) * 1e6)
+    finally:
+        proc.kill()
+        router.close()
+    r = np.array(rtt)
+    return {"samples": int(r.size), "unit": "us",
+            **{f"p{p}": round(float(np.percentile(r, p)), 1) for p in (50, 99)}}
 
 
 def _memory_of(pid: int) -> tuple[int, int]:
@@ -164,8 +221,12 @@ def main() -> int:
     ls["ratio_to_monolithic"] = round(ls["wall_s"] / mono, 2)
     res["five_bus_eagc_60s_lockstep"] = ls
     print(f"lock-step five_bus 60 s: {ls}", file=sys.stderr)
-    res["realtime_latency_five_bus_20s"] = realtime_latency(20.0, args.figure)
-    print(f"real-time latency: {res['realtime_latency_five_bus_20s']}", file=sys.stderr)
+    lat = realtime_latency(20.0, args.figure)
+    base = bare_round_trip()
+    lat["baseline_bare_round_trip"] = base
+    lat["ratio_p50_to_bare_round_trip"] = round(lat["p50"] / base["p50"], 2)
+    res["realtime_latency_five_bus_20s"] = lat
+    print(f"real-time latency: {lat}", file=sys.stderr)
     res["ieee39_eagc_10s_lockstep"] = ieee39_memory(10.0)
     print(f"ieee39: {res['ieee39_eagc_10s_lockstep']}", file=sys.stderr)
     text = json.dumps(res, indent=1)

@@ -1,4 +1,5 @@
-"""Benchmarks of the monolithic simulator (results go to docs/benchmarks.md).
+"""Benchmarks of the monolithic simulator (results go to docs/benchmarks.md; the distributed
+runtime has its own, bench/distributed.py).
 
 Each figure is the best of --repeat runs, with baselines measured in the same run:
   * scipy's adaptive Radau (solve_ivp, rtol 1e-6) on the same plant and disturbance,
@@ -18,7 +19,6 @@ import os
 import platform
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -62,25 +62,6 @@ def scipy_radau(case_name: str, duration: float) -> float:
     return time.perf_counter() - t0
 
 
-def distributed(case_name: str, control: str, duration: float, repeat: int) -> dict:
-    """`eagc run` lock-step with every process separate: total wall and loop wall (from MCAP)."""
-    from recordings.mcapio import iter_messages
-
-    best: dict = {}
-    for _ in range(repeat):
-        with tempfile.TemporaryDirectory() as d:
-            t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "eagc.cli", "run", case_name, "--control", control,
-                            "--duration", str(duration), "--out", d, "--quiet"], check=True)
-            total = time.perf_counter() - t0
-            times = [lt for _, _, lt, *_ in iter_messages(Path(d) / "run.mcap")]
-            loop = (max(times) - min(times)) / 1e9
-            if not best or total < best["wall_s"]:
-                best = {"wall_s": round(total, 3), "loop_s": round(loop, 3),
-                        "messages": len(times)}
-    return best
-
-
 def andes(python: str | None, repeat: int) -> dict:
     if not python:
         return dict(ANDES_QUOTED, measured=False)
@@ -121,13 +102,6 @@ def main() -> int:
         results[f"{case_name}_scipy_radau_{int(dur)}s"] = {"wall_s": round(wall, 3),
                                                            "ratio_ours_to_scipy": round(ours / wall, 3)}
         print(f"{case_name:16s} scipy Radau rtol 1e-6 {dur:.0f} s: {wall:6.3f} s", file=sys.stderr)
-    dist = distributed("five_bus", "eagc", 60.0, max(1, args.repeat - 1))
-    mono = results["five_bus_eagc_60s"]["wall_s"]
-    dist["ratio_to_monolithic"] = round(dist["wall_s"] / mono, 2)
-    dist["loop_ratio_to_monolithic"] = round(dist["loop_s"] / mono, 2)
-    results["five_bus_eagc_60s_distributed_lockstep"] = dist
-    print(f"five_bus eagc distributed lock-step 60 s: {dist['wall_s']:.2f} s wall "
-          f"(loop {dist['loop_s']:.2f} s)", file=sys.stderr)
     a = andes(args.andes_python, args.repeat)
     results["andes"] = a
     k = results["kundur_two_area_eagc_20s"]["wall_s"]
