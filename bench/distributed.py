@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from common import emit  # bench/common.py (scripts run from bench/)
 
 EAGC = [sys.executable, "-m", "eagc.cli"]
 ROOT = Path(__file__).resolve().parent.parent
@@ -229,11 +230,7 @@ def main() -> int:
     print(f"real-time latency: {lat}", file=sys.stderr)
     res["ieee39_eagc_10s_lockstep"] = ieee39_memory(10.0)
     print(f"ieee39: {res['ieee39_eagc_10s_lockstep']}", file=sys.stderr)
-    text = json.dumps(res, indent=1)
-    print(text)
-    if args.json:
-        args.json.write_text(text + "\n")
-    return 0
+    return emit(res, args.json)
 
 
 if __name__ == "__main__":

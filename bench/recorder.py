@@ -9,12 +9,13 @@ Usage: python bench/recorder.py [--messages 100000] [--json OUT]
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing as mp
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from common import emit  # bench/common.py (scripts run from bench/)
 
 from recordings.mcapio import iter_messages
 from recordings.recorder import main as recorder_main
@@ -96,11 +97,7 @@ def main() -> int:
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     out = {"throughput": throughput(args.messages), "recording": recording_size_and_report()}
-    text = json.dumps(out, indent=1)
-    print(text)
-    if args.json:
-        args.json.write_text(text + "\n")
-    return 0
+    return emit(out, args.json)
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from common import emit  # bench/common.py (scripts run from bench/)
 from scipy.integrate import solve_ivp
 
 from eagc.simulate import simulate
@@ -108,11 +109,7 @@ def main() -> int:
     i = results["ieee39_eagc_20s"]["wall_s"]
     results["ratio_kundur_eagc_to_andes"] = round(k / a["kundur_20s_tds_s"], 3)
     results["ratio_ieee39_eagc_to_andes"] = round(i / a["ieee39_20s_tds_s"], 3)
-    text = json.dumps(results, indent=1)
-    print(text)
-    if args.json:
-        args.json.write_text(text + "\n")
-    return 0
+    return emit(results, args.json)
 
 
 if __name__ == "__main__":

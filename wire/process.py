@@ -125,73 +125,97 @@ class Outbox:
         self.node.put(key, self.numbers.end_of_stream(key, rejected))
 
 
-class LockstepDriver:
-    """Lock-step semantics run where the messages arrive: every delivery to the mailbox
-    (a Zenoh callback) lets the logic compute as many ticks as its inputs allow, so a tick
-    costs no hand-over to another thread. Ticks start..n_ticks, exactly the messages needed
-    from live senders; at its scheduled fault tick the process kills itself."""
+class _CallbackDriver:
+    """Runs ``_advance`` under the mailbox lock after every delivery (in the Zenoh callback
+    that delivered it) until it reports the end; the main thread only waits and raises
+    what went wrong in a callback."""
 
-    def __init__(self, logic, box: Mailbox, outbox: Outbox, n_ticks: int,
-                 inbox: ImpairedInbox | None = None, plan: FaultPlan | None = None,
-                 start: int = 0):
-        self.logic, self.box, self.outbox, self.n_ticks = logic, box, outbox, n_ticks
-        self.inbox, self.plan, self.start = inbox, plan or FaultPlan({}), start
-        self.receiver = outbox.node.process
-        self.kill = self.plan.kill_tick(self.receiver)
-        self.k = start
+    def __init__(self, box: Mailbox):
+        self.box = box
         self.done = threading.Event()
         self.error: BaseException | None = None
-        self.missing: list[tuple[str, int]] = []
-        self.progress = time.monotonic()
+
+    def _advance(self) -> bool:
+        """Do what the messages there allow; True once the process is done."""
+        raise NotImplementedError
+
+    def _watchdog(self) -> None:
+        """Called from the main thread while waiting (every 0.25 s)."""
 
     def advance(self) -> None:
-        """Compute every tick whose inputs are all there (called under the mailbox lock)."""
         if self.done.is_set():
             return
-        logic, box = self.logic, self.box
         try:
-            while self.k <= self.n_ticks:
-                k = self.k
-                if k == self.kill:
-                    die()
-                need = logic.needs(k)
-                if need is not None:
-                    need = self.plan.live_needs(need, self.start)
-                    physical = box.pop_ready(need)
-                    if physical is None:
-                        self.missing = need
-                        return
-                    box.now = k * logic.per.tick
-                    msgs, fates = receive(self.inbox, physical, logic.inputs(), k,
-                                          lambda key: self.outbox.keys.fate(self.receiver, key))
-                    for out in (*fates, *logic.step(k, msgs)):
-                        self.outbox.send(out)
-                self.k += 1
-                self.progress = time.monotonic()
-            self.done.set()
+            if self._advance():
+                self.done.set()
         except BaseException as exc:  # handed to the main thread, which raises it
             self.error = exc
             self.done.set()
 
     def run(self) -> None:
-        """Drive to the end; a tick that gets no input for ``timeout_s`` is an error."""
         box = self.box
         with box.lock:
             box.on_filed = self.advance
             self.advance()
         try:
             while not self.done.wait(0.25):
-                if time.monotonic() - self.progress > box.timeout_s:
-                    with box.lock:
-                        gone = [w for w in self.missing if not box.has(*w)]
-                    key, tick = gone[0] if gone else ("?", self.k)
-                    raise WaitTimeoutError(f"no message on {key} for tick {tick} within "
-                                           f"{box.timeout_s:g} s")
+                self._watchdog()
         finally:
             with box.lock:
                 box.on_filed = None
         if self.error is not None:
             raise self.error
+
+
+class LockstepDriver(_CallbackDriver):
+    """Lock-step semantics run where the messages arrive: every delivery to the mailbox
+    lets the logic compute as many ticks as its inputs allow, so a tick costs no hand-over
+    to another thread. Ticks start..n_ticks, exactly the messages needed from live senders;
+    at its scheduled fault tick the process kills itself. A tick that gets no input for
+    ``timeout_s`` is an error."""
+
+    def __init__(self, logic, box: Mailbox, outbox: Outbox, n_ticks: int,
+                 inbox: ImpairedInbox | None = None, plan: FaultPlan | None = None,
+                 start: int = 0):
+        super().__init__(box)
+        self.logic, self.outbox, self.n_ticks = logic, outbox, n_ticks
+        self.inbox, self.plan, self.start = inbox, plan or FaultPlan({}), start
+        self.receiver = outbox.node.process
+        self.kill = self.plan.kill_tick(self.receiver)
+        self.k = start
+        self.missing: list[tuple[str, int]] = []
+        self.progress = time.monotonic()
+
+    def _advance(self) -> bool:
+        logic, box = self.logic, self.box
+        while self.k <= self.n_ticks:
+            k = self.k
+            if k == self.kill:
+                die()
+            need = logic.needs(k)
+            if need is not None:
+                need = self.plan.live_needs(need, self.start)
+                physical = box.pop_ready(need)
+                if physical is None:
+                    self.missing = need
+                    return False
+                box.now = k * logic.per.tick
+                msgs, fates = receive(self.inbox, physical, logic.inputs(), k,
+                                      lambda key: self.outbox.keys.fate(self.receiver, key))
+                for out in (*fates, *logic.step(k, msgs)):
+                    self.outbox.send(out)
+            self.k += 1
+            self.progress = time.monotonic()
+        return True
+
+    def _watchdog(self) -> None:
+        box = self.box
+        if time.monotonic() - self.progress > box.timeout_s:
+            with box.lock:
+                gone = [w for w in self.missing if not box.has(*w)]
+            key, tick = gone[0] if gone else ("?", self.k)
+            raise WaitTimeoutError(f"no message on {key} for tick {tick} within "
+                                   f"{box.timeout_s:g} s")
 
 
 def run_lockstep(logic, box: Mailbox, outbox: Outbox, n_ticks: int,
@@ -201,55 +225,33 @@ def run_lockstep(logic, box: Mailbox, outbox: Outbox, n_ticks: int,
     LockstepDriver(logic, box, outbox, n_ticks, inbox, plan, start).run()
 
 
-class RealtimeDriver:
+class RealtimeDriver(_CallbackDriver):
     """Real time, also run where the messages arrive: on each newer message on the trigger
     key the logic computes that tick (if it acts then) with the newest of its other inputs.
     Ends after the last tick or when the plant's end of stream arrives."""
 
     def __init__(self, logic, trigger: str, box: Mailbox, outbox: Outbox, n_ticks: int,
                  plant_eos: str, plan: FaultPlan, start: int):
-        self.logic, self.trigger, self.box, self.outbox = logic, trigger, box, outbox
+        super().__init__(box)
+        self.logic, self.trigger, self.outbox = logic, trigger, outbox
         self.n_ticks, self.plant_eos, self.plan, self.start = n_ticks, plant_eos, plan, start
         self.k = start - 1
-        self.done = threading.Event()
-        self.error: BaseException | None = None
 
-    def advance(self) -> None:
-        if self.done.is_set():
-            return
+    def _advance(self) -> bool:
         box, logic = self.box, self.logic
-        try:
-            m = box.latest(self.trigger)
-            if m is not None and m.tick > self.k:
-                k = self.k = m.tick
-                realtime_fault(self.plan, self.outbox.node.process, k, self.start)
-                if logic.needs(k) is not None:
-                    box.now = m.t
-                    msgs = {key: x for key in logic.inputs() if (x := box.latest(key))}
-                    msgs[self.trigger] = m
-                    box.forget_before(k)
-                    send_fates(box, self.outbox, k)
-                    for o in logic.step(k, msgs):
-                        self.outbox.send(o)
-            if self.k >= self.n_ticks or box.latest(self.plant_eos) is not None:
-                self.done.set()
-        except BaseException as exc:
-            self.error = exc
-            self.done.set()
-
-    def run(self) -> None:
-        box = self.box
-        with box.lock:
-            box.on_filed = self.advance
-            self.advance()
-        try:
-            while not self.done.wait(0.25):
-                pass
-        finally:
-            with box.lock:
-                box.on_filed = None
-        if self.error is not None:
-            raise self.error
+        m = box.latest(self.trigger)
+        if m is not None and m.tick > self.k:
+            k = self.k = m.tick
+            realtime_fault(self.plan, self.outbox.node.process, k, self.start)
+            if logic.needs(k) is not None:
+                box.now = m.t
+                msgs = {key: x for key in logic.inputs() if (x := box.latest(key))}
+                msgs[self.trigger] = m
+                box.forget_before(k)
+                send_fates(box, self.outbox, k)
+                for o in logic.step(k, msgs):
+                    self.outbox.send(o)
+        return self.k >= self.n_ticks or box.latest(self.plant_eos) is not None
 
 
 def send_fates(box: Mailbox, outbox: Outbox, k: int) -> None:
