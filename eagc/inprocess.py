@@ -132,6 +132,9 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
         for name, num in numbers.items():
             if name in plan.never_back():
                 continue  # killed: no end of stream
+            back = plan.restart_tick(name)
+            if back is not None and back > n_ticks:  # restarted after the end: an empty life
+                num = Numberer(name, back)
             key = keys.eos(name)
             box = inboxes[name]
             msg = num.end_of_stream(key, dict(box.rejected) if box is not None else None)

@@ -152,7 +152,9 @@ def _monitor(children: dict[str, Child], lq: queue.Queue, gq: queue.Queue, eq: q
         except (queue.Empty, ValueError):
             pass
         for name, k in list(pending.items()):
-            if conf.clock == "lockstep" or t_sim >= k * tick - 1e-9:
+            # lock-step: at once (it waits for its tick); real time: when the plant is there,
+            # or at once if that is past the end (it then just ends, with its eos)
+            if conf.clock == "lockstep" or t_sim >= k * tick - 1e-9 or k * tick > duration:
                 del pending[name]
                 ended.discard(name)
                 restarted_ns[name] = time.time_ns()

@@ -90,7 +90,10 @@ def message_accounting(messages, faulted: tuple[str, ...] = ()) -> dict[str, Any
         else:
             recorded[rel] += 1
     channels = sorted(set(recorded) | set(announced) | set(earlier))
-    per = {c: {"recorded": recorded.get(c, 0), "sent": announced.get(c)} for c in channels}
+    # a sender whose eos does not list a channel sent nothing on it (in its last life)
+    per = {c: {"recorded": recorded.get(c, 0),
+               "sent": announced.get(c, 0 if sender_of.get(c) in first else None)}
+           for c in channels}
     for c, n in earlier.items():
         per[c]["before_restart"] = n
     lost = sum(max(0, (v["sent"] or 0) - v["recorded"]) for v in per.values())

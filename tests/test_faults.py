@@ -347,6 +347,19 @@ def test_realtime_faults_and_wall_clock_delays(tmp_path):
     assert np.nanmax(np.abs(f[t >= 3.0])) < np.nanmax(np.abs(f[t < 3.0]))
 
 
+def test_a_restart_after_the_end_leaves_the_accounting_complete(tmp_path):
+    sc = scenario(tmp_path, [{"process": "gen/G1", "kill_at": 2.0, "restart_at": 30.0}],
+                  duration=40.0)
+    case = load_case("five_bus", sc)
+    path = tmp_path / "run.mcap"
+    record_in_process(case, "eagc", path, duration=4.0, scenario=sc)
+    from recordings.report import run_summary
+
+    acc = run_summary(load_run(path))["messages"]
+    assert acc["complete"] and acc["by_channel"]["gen/G1/u"] == {
+        "recorded": 0, "sent": 0, "before_restart": 100}
+
+
 def test_verify_re_executes_every_process_of_a_run_with_faults(tmp_path):
     sc = scenario(tmp_path, [{"process": "gen/G2", "kill_at": 4.0, "restart_at": 7.0},
                              {"process": "area/2", "kill_at": 5.0, "restart_at": 8.0}],
