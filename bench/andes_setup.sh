@@ -2,7 +2,7 @@
 # Create (or reuse) a scratch virtual environment with ANDES for bench/andes_baseline.py.
 #
 #   bash bench/andes_setup.sh [VENV_DIR]     # default VENV_DIR: a new mktemp -d directory
-#   "$(bash bench/andes_setup.sh /tmp/andes-venv | tail -n 1)" bench/andes_baseline.py
+#   "$(bash bench/andes_setup.sh DIR | tail -n 1)" bench/andes_baseline.py
 #
 # Installs the pinned ANDES from PyPI (about 30 s and 750 MB with its dependencies) and runs
 # ANDES's one-off code generation (`andes prepare -i`, about 5 s the first time; it writes
