@@ -179,41 +179,38 @@ class Mailbox:
             out, self.fates = self.fates, []
         return out
 
+    def _wait_all(self, need: list[tuple[str, int]], timeout_s: float, slice_s: float
+                  ) -> list[tuple[str, int]]:
+        """Wait (holding the lock) up to ``timeout_s`` until every (key, tick) of ``need`` is
+        there; the callbacks wake this thread once, when the set is complete. Returns what is
+        still missing (empty: all there)."""
+        deadline = time.monotonic() + timeout_s
+        self._pull()
+        while missing := [w for w in need if w not in self._box]:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            self._want = need
+            self.lock.wait(min(left, slice_s))
+            self._pull()
+        self._want = None
+        return missing
+
     def take_all(self, need: list[tuple[str, int]]) -> dict[str, Message]:
         """The messages of every (key, tick) in ``need``, waiting until all are there
-        (lock-step; the callbacks wake this thread once, when the set is complete)."""
-        deadline = time.monotonic() + self.timeout_s
+        (lock-step)."""
         with self.lock:
-            self._pull()
-            while missing := [w for w in need if w not in self._box]:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    self._want = None
-                    key, tick = missing[0]
-                    raise WaitTimeoutError(f"no message on {key} for tick {tick} within "
-                                           f"{self.timeout_s:g} s")
-                self._want = need
-                self.lock.wait(min(left, 0.5))
-                self._pull()
-            self._want = None
+            if missing := self._wait_all(need, self.timeout_s, 0.5):
+                key, tick = missing[0]
+                raise WaitTimeoutError(f"no message on {key} for tick {tick} within "
+                                       f"{self.timeout_s:g} s")
             return {key: self._box.pop((key, tick)) for key, tick in need}
 
     def wait_for(self, need: list[tuple[str, int]], timeout_s: float) -> bool:
         """Real time: wait up to ``timeout_s`` until every (key, tick) of ``need`` is there
         (nothing is removed); False if the time ran out first."""
-        deadline = time.monotonic() + timeout_s
         with self.lock:
-            self._pull()
-            while any(w not in self._box for w in need):
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    self._want = None
-                    return False
-                self._want = need
-                self.lock.wait(left)
-                self._pull()
-            self._want = None
-            return True
+            return not self._wait_all(need, timeout_s, timeout_s)
 
     def take(self, key: str, tick: int) -> Message:
         """The message on ``key`` for ``tick``, waiting for it (lock-step)."""
