@@ -11,7 +11,7 @@ from pathlib import Path
 from mcap.writer import CompressionType, Writer
 
 from recordings.mcapio import CHUNK_SIZE, PROFILE, iter_messages, open_recording
-from wire.protocol import KINDS, MessageError, decode, json_schema
+from wire.protocol import KINDS, decode_or_none, json_schema
 
 
 def _fname(key: str) -> str:
@@ -25,9 +25,7 @@ def export_csv(path: Path, out_dir: Path) -> dict[str, int]:
     counts: dict[str, int] = {}
     try:
         for key, data, log_time, pub_time, _ in iter_messages(path):
-            try:
-                msg = decode(data)
-            except MessageError:
+            if (msg := decode_or_none(data)) is None:
                 continue
             if key not in writers:
                 fh = open(out_dir / _fname(key), "w", newline="")
@@ -59,9 +57,7 @@ def export_json_mcap(path: Path, out: Path) -> int:
         for name, meta in rec.metadata.items():
             w.add_metadata(name, meta)
         for key, data, log_time, pub_time, seq in iter_messages(path):
-            try:
-                msg = decode(data)
-            except MessageError:
+            if (msg := decode_or_none(data)) is None:
                 continue
             if key not in channels:
                 channels[key] = w.register_channel(key, "json", schemas[msg.kind], {"kind": msg.kind})

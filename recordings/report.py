@@ -14,7 +14,7 @@ from eagc.metrics import case_summary
 from recordings.mcapio import Recording, case_from_recording, iter_messages, open_recording
 from recordings.trajectory import trajectories
 from topology.case import Case
-from wire.protocol import Message, MessageError, decode
+from wire.protocol import Message, decode_or_none
 
 
 @dataclass
@@ -38,15 +38,8 @@ def load_run(path: Path, case: Case | None = None) -> LoadedRun:
     rec = open_recording(Path(path))
     case = case or case_from_recording(rec)
     msgs = list(iter_messages(Path(path)))
-    decoded = [(k, _decode_or_none(d)) for k, d, *_ in msgs]
+    decoded = [(k, decode_or_none(d)) for k, d, *_ in msgs]
     return LoadedRun(rec, case, msgs, trajectories(case, decoded), decoded)
-
-
-def _decode_or_none(data: bytes) -> Message | None:
-    try:
-        return decode(data)
-    except MessageError:
-        return None
 
 
 def message_accounting(messages, faulted: tuple[str, ...] = ()) -> dict[str, Any]:
@@ -67,10 +60,7 @@ def message_accounting(messages, faulted: tuple[str, ...] = ()) -> dict[str, Any
     decoded = []
     for key, data, *_ in messages:
         rel = key.split("/", 2)[2] if key.count("/") >= 2 else key
-        try:
-            msg = data if isinstance(data, Message) or data is None else decode(data)
-        except MessageError:
-            msg = None
+        msg = decode_or_none(data)
         if msg is None:
             undecodable += 1
             continue

@@ -13,7 +13,7 @@ import numpy as np
 
 from agents.params import natural_bias
 from topology.case import Case
-from wire.protocol import Message, MessageError, decode
+from wire.protocol import Message, decode_or_none
 
 
 def trajectories(case: Case, messages: Iterable[tuple[str, bytes | Message | None]]
@@ -26,13 +26,7 @@ def trajectories(case: Case, messages: Iterable[tuple[str, bytes | Message | Non
     ai = {a: i for i, a in enumerate(areas)}
     rows: dict[str, dict[int, Message]] = {}
     for key, data in messages:
-        if isinstance(data, Message) or data is None:
-            msg = data
-        else:
-            try:
-                msg = decode(data)
-            except MessageError:
-                continue
+        msg = decode_or_none(data)
         if msg is None:
             continue
         rows.setdefault(key, {})[msg.tick] = msg

@@ -20,7 +20,7 @@ from recordings.report import LoadedRun, load_run
 from wire.faults import FaultPlan
 from wire.impair import inbox_for, receive
 from wire.outputs import Numberer, Out
-from wire.protocol import Keys, Message, MessageError, decode, encode
+from wire.protocol import Keys, Message, decode, encode
 
 
 @dataclass
@@ -70,10 +70,8 @@ def verify(path: Path, process: str) -> VerifyResult:
     inputs: dict[tuple[str, int], Message] = {}
     sent: dict[str, list[bytes]] = {}
     input_keys = set(logic.inputs())
-    for key, data, *_ in run.messages:
-        try:
-            msg = decode(data)
-        except MessageError:
+    for (key, data, *_), (_, msg) in zip(run.messages, run.decoded or [], strict=True):
+        if msg is None:
             continue
         if key in input_keys:
             inputs[(key, msg.tick)] = msg
@@ -112,7 +110,7 @@ def verify(path: Path, process: str) -> VerifyResult:
             continue  # killed by its scheduled fault
         if k == restart:  # started again: re-synchronised as the live shell does it
             logic = _logic(run, process, keys)
-            logic.resume(_last_before(run, logic, restart))
+            logic.resume(_last_before(run, plan, logic, restart))
             numbers, start = Numberer(process, restart), restart
             inbox = inbox_for(rules, seed, process, tick)
         if isinstance(logic, PlantLogic):
@@ -146,22 +144,20 @@ def verify(path: Path, process: str) -> VerifyResult:
     return VerifyResult(process, compared, None)
 
 
-def _last_before(run: LoadedRun, logic, restart: int) -> Message | None:
+def _last_before(run: LoadedRun, plan: FaultPlan, logic, restart: int) -> Message | None:
     """What a process restarted at tick ``restart`` gets from its upper neighbour: the last
     message the neighbour received from it on its resync key in the neighbour's current life
     (None if there is none, or the neighbour is down itself)."""
     key, holder = getattr(logic, "resync_key", None), getattr(logic, "resync_from", None)
-    plan = FaultPlan.of(run.case.scenario.faults, run.case.control["component_period_s"])
     if key is None or plan.down(holder, restart):
         return None
     back = plan.restart_tick(holder)
     since = back if back is not None and back <= restart else 0
     last = None
-    for k, data, *_ in run.messages:
-        if k == key:
-            msg = decode(data)
-            if since <= msg.tick < restart and not plan.down(holder, msg.tick):
-                last = msg
+    for k, msg in run.decoded or []:
+        if k == key and msg is not None and since <= msg.tick < restart \
+                and not plan.down(holder, msg.tick):
+            last = msg
     return last
 
 

@@ -16,7 +16,7 @@ from wire.faults import FaultPlan
 from wire.impair import ImpairedInbox, fate_record, inbox_for, receive
 from wire.mailbox import Mailbox, WaitTimeoutError
 from wire.outputs import Numberer, Out
-from wire.protocol import Keys, MessageError, decode
+from wire.protocol import Keys, decode_or_none
 from wire.runconf import RunConfig, impairment_setup
 from wire.transport import Node
 
@@ -320,11 +320,7 @@ def _fetch_message(node: Node, key: str | None):
     """The message a peer holds for ``key`` (decoded), or None."""
     if key is None:
         return None
-    data = node.fetch(key)
-    try:
-        return None if data is None else decode(data)
-    except MessageError:
-        return None
+    return decode_or_none(node.fetch(key))
 
 
 def realtime_fault(plan: FaultPlan, process: str, k: int, start: int) -> None:

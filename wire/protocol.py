@@ -200,6 +200,16 @@ def decode(data: bytes) -> Message:
                    float(obj["ttl"]), out)
 
 
+def decode_or_none(data: bytes | Message | None) -> Message | None:
+    """The message of a payload, or None if it is not a valid one (a Message passes as is)."""
+    if data is None or isinstance(data, Message):
+        return data
+    try:
+        return decode(data)
+    except MessageError:
+        return None
+
+
 def json_schema(kind: str) -> dict[str, Any]:
     """JSON Schema of one message kind (for MCAP schema records and docs/protocol.md)."""
     spec = KINDS[kind]
