@@ -63,7 +63,7 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
     seed = case.scenario.impairment_seed if seed is None else seed
     inboxes = {name: inbox_for(rules, seed, name, per.tick) for name in names}
     inbox: dict[tuple[str, int], Message] = {}
-    plan = FaultPlan.of(case.scenario.faults, per.tick)
+    plan = FaultPlan.for_case(case)
     start = dict.fromkeys(names, 0)  # tick each process's current life began
     receivers = {}  # input key -> the processes subscribed to it
     for name, logic in (("plant", plant), *agents.items()):

@@ -133,7 +133,7 @@ def _monitor(children: dict[str, Child], lq: queue.Queue, gq: queue.Queue, eq: q
     """Watch exit codes, liveliness and progress until every child has ended; start a faulted
     process again when its restart is due (``restart(name, tick)``)."""
     tick = float(case.control["component_period_s"])
-    plan = FaultPlan.of(case.scenario.faults, tick)
+    plan = FaultPlan.for_case(case)
     label = f"run {case.name} {conf.control} {conf.clock}"
     last_print, t_sim = 0.0, 0.0
     ended: set[str] = set()

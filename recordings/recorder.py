@@ -21,6 +21,7 @@ from pathlib import Path
 from recordings.mcapio import McapSink
 from topology import load_case
 from topology.load import resolve_scenario
+from wire.faults import FaultPlan
 from wire.protocol import KINDS, Keys, Message, MessageError, decode, peek
 from wire.runconf import RunConfig, process_names
 from wire.transport import Node
@@ -76,9 +77,7 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
     case = load_case(conf.case, conf.scenario)
     names = expected or process_names([str(g) for g in case.gens.ids],
                                       [str(a) for a in case.areas.ids])
-    from wire.faults import FaultPlan
-
-    gone = FaultPlan.of(case.scenario.faults, case.control["component_period_s"]).never_back()
+    gone = FaultPlan.for_case(case).never_back()
     names = [n for n in names if n not in gone]  # killed for good: no end of stream
     sink = McapSink(Path(out_path), library=f"eagc {package_version()}")
     sink.metadata("run", {

@@ -14,6 +14,7 @@ from eagc.metrics import case_summary
 from recordings.mcapio import Recording, case_from_recording, iter_messages, open_recording
 from recordings.trajectory import trajectories
 from topology.case import Case
+from wire.faults import FaultPlan
 from wire.protocol import Message, decode_or_none
 
 
@@ -100,7 +101,7 @@ def message_accounting(messages, faulted: tuple[str, ...] = ()) -> dict[str, Any
 def run_summary(run: LoadedRun) -> dict[str, Any]:
     """summary.json of a recorded run (the keys of ``eagc simulate``)."""
     out = case_summary(run.traj, run.case, run.control, run.duration_s)
-    gone = tuple(f.process for f in run.case.scenario.faults if f.restart_at is None)
+    gone = tuple(FaultPlan.for_case(run.case).never_back())
     out["messages"] = message_accounting(
         run.decoded if run.decoded is not None else run.messages, gone)
     return out

@@ -86,7 +86,7 @@ def verify(path: Path, process: str) -> VerifyResult:
     tick = run.case.control["component_period_s"]
     inbox = inbox_for(rules, seed, process, tick)
     n_ticks = len(run.traj["t"]) - 1
-    plan = FaultPlan.of(run.case.scenario.faults, tick)
+    plan = FaultPlan.for_case(run.case)
     kill, restart = plan.kill_tick(process), plan.restart_tick(process)
     start = 0
     checked: Counter[str] = Counter()

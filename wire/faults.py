@@ -27,6 +27,11 @@ class FaultPlan:
                                 None if f.restart_at is None else round(f.restart_at / tick))
                     for f in faults})
 
+    @classmethod
+    def for_case(cls, case) -> FaultPlan:
+        """The faults of a loaded case's scenario, in its base ticks."""
+        return cls.of(case.scenario.faults, float(case.control["component_period_s"]))
+
     def down(self, process: str, tick: int) -> bool:
         """Whether ``process`` sends nothing for ``tick`` (killed and not yet restarted)."""
         span = self.ticks.get(process)

@@ -9,10 +9,11 @@ import signal
 import sys
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
-from wire.faults import FaultPlan
+from wire.faults import NO_FAULTS, FaultPlan
 from wire.impair import ImpairedInbox, fate_record, inbox_for, receive
 from wire.mailbox import Mailbox, WaitTimeoutError
 from wire.outputs import Numberer, Out
@@ -179,7 +180,7 @@ class LockstepDriver(_CallbackDriver):
                  start: int = 0):
         super().__init__(box)
         self.logic, self.outbox, self.n_ticks = logic, outbox, n_ticks
-        self.inbox, self.plan, self.start = inbox, plan or FaultPlan({}), start
+        self.inbox, self.plan, self.start = inbox, plan or NO_FAULTS, start
         self.receiver = outbox.node.process
         self.kill = self.plan.kill_tick(self.receiver)
         self.k = start
@@ -263,10 +264,7 @@ def send_fates(box: Mailbox, outbox: Outbox, k: int) -> None:
 
 def rejected_counts(box: Mailbox, inbox: ImpairedInbox | None) -> dict[str, int]:
     """What a process rejected, by reason: in its mailbox and in its impairment layer."""
-    out = dict(box.rejected)
-    for reason, n in (inbox.rejected if inbox is not None else {}).items():
-        out[reason] = out.get(reason, 0) + n
-    return out
+    return dict(box.rejected + (inbox.rejected if inbox is not None else Counter()))
 
 
 def subscribe_inputs(node: Node, keys: list[str], timeout_s: float) -> Mailbox:
@@ -335,7 +333,7 @@ def plan_of(conf: RunConfig) -> FaultPlan:
     from topology import load_case
 
     case = load_case(conf.case, conf.scenario)
-    return FaultPlan.of(case.scenario.faults, float(case.control["component_period_s"]))
+    return FaultPlan.for_case(case)
 
 
 def inbox_of(conf: RunConfig, receiver: str, tick: float) -> ImpairedInbox | None:
