@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from plant_sim.energy import energy_balance
 from plant_sim.measure import area_measurements, generator_measurements, load_powers, res_powers
 from plant_sim.simulator import PlantSimulator
 from topology.case import Case
+from topology.periods import periods_of
 from wire.outputs import Out
 from wire.protocol import Keys, Message, stale
 
@@ -23,12 +22,11 @@ class PlantLogic:
 
     def __init__(self, case: Case, keys: Keys):
         self.sim = PlantSimulator(case)
-        ctl = case.control
-        self.tick = float(ctl["component_period_s"])
-        area_ticks = round(ctl["area_period_s"] / self.tick)
-        self.ttl = ctl["stale_periods"] * self.tick  # of what is used every tick
-        self.tie_ttl = ctl["stale_periods"] * area_ticks * self.tick  # used by the area agents
-        self.decay = math.exp(-self.tick / ctl["stale_decay_s"])
+        per = periods_of(case)
+        self.tick = per.tick
+        self.ttl = per.ttl(1)  # of what is used every tick
+        self.tie_ttl = per.ttl(per.area)  # used by the area agents
+        self.decay = per.decay(1)
         self.gens = [str(g) for g in case.gens.ids]
         self.areas = [str(a) for a in case.areas.ids]
         self.keys = keys

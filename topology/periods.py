@@ -1,0 +1,63 @@
+"""The tick schedule of a case: every layer's period in base ticks, and how long a message
+stays valid (its time to live) and how a stale command fades. Derived from ``[control]``;
+the plant, the agents and the coordinator all read it here."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from topology.case import Case
+
+
+@dataclass(frozen=True)
+class Periods:
+    """Layer periods as whole numbers of the base tick (component period)."""
+
+    tick: float
+    area: int
+    system: int
+    agc: int
+    stale: int = 10  # time to live of a message, in periods of the layer that uses it
+    decay_s: float = 1.0  # time constant of a stale command's decay to zero, s
+
+    def ttl(self, period: int) -> float:
+        """Time to live (s) of a message used every ``period`` base ticks."""
+        return self.stale * period * self.tick
+
+    def decay(self, period: int) -> float:
+        """Factor on a stale command per ``period`` base ticks: exp(-T / stale_decay_s)."""
+        return math.exp(-period * self.tick / self.decay_s)
+
+    def n_ticks(self, duration: float) -> int:
+        return round(duration / self.tick)
+
+    def is_area_tick(self, k: int) -> bool:
+        return k % self.area == 0
+
+    def is_system_tick(self, k: int) -> bool:
+        return k % self.system == 0
+
+    def is_agc_tick(self, k: int) -> bool:
+        return k % self.agc == 0
+
+    def sends_commands(self, k: int, control: str) -> bool:
+        """Whether area agents send their generators a command at tick k."""
+        return self.is_area_tick(k) or (control == "agc" and self.is_agc_tick(k))
+
+    def command_due(self, k: int, control: str) -> int | None:
+        """The tick of the area command a generator must hold before computing tick k."""
+        return k - 1 if k >= 1 and self.sends_commands(k - 1, control) else None
+
+    def system_command_due(self, k: int) -> int | None:
+        """The tick of the coordinator command an area uses at tick k (the last one before k)."""
+        return None if k < 1 else ((k - 1) // self.system) * self.system
+
+
+def periods_of(case: Case) -> Periods:
+    """The layer periods of the case's [control] table in base ticks."""
+    ctl = case.control
+    tick = float(ctl["component_period_s"])
+    return Periods(tick, round(ctl["area_period_s"] / tick), round(ctl["system_period_s"] / tick),
+                   round(ctl["agc_period_s"] / tick), int(ctl["stale_periods"]),
+                   float(ctl["stale_decay_s"]))
