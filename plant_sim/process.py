@@ -60,7 +60,8 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
             elif back := plan.restarting_at(k):
                 rejoins.wait(back)  # a restarted agent must hear tick k
             outs = logic.local(k)
-            published_ns.append(time.time_ns())
+            if box.arrivals is not None:
+                published_ns.append(time.time_ns())
             for o in outs:
                 out.send(o)
             for o in logic.monitor(k):  # while the agents work on this tick
@@ -88,7 +89,7 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
                 logic.advance()
                 step_s = max(step_s, time.monotonic() - t0) if k > 2 else 1e-3
         out.end_of_stream(rejected_counts(box, inbox))
-        if conf.latency_log and box.arrivals is not None:
+        if box.arrivals is not None:
             _write_latencies(conf.latency_log, logic.u_keys, box.arrivals, published_ns)
     return 0
 
