@@ -65,15 +65,27 @@ def describe(sink: McapSink, case, scenario: str | None, impairments: dict | Non
         sink.attach(path.name, path.read_bytes(), now)
 
 
-RECORDER_NICE = 10  # scheduling niceness of the recorder process
+RECORDER_NICE = 10  # scheduling niceness of the recorder where SCHED_IDLE is not available
+
+
+def yield_cpu_to_control() -> None:
+    """The recorder only has to keep up, not be on time: on Linux it runs in the SCHED_IDLE
+    class (a core goes to it only when no control process wants one; Zenoh queues what
+    arrives meanwhile, and back-pressure, never loss, is what a recorder too slow causes);
+    elsewhere at a lower niceness. Called before the session opens, so Zenoh's threads
+    inherit it."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        try:
+            os.nice(RECORDER_NICE)
+        except OSError:
+            pass
 
 
 def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
          drain_timeout_s: float = 10.0) -> int:
-    try:  # it only has to keep up: the control processes get the CPU first
-        os.nice(RECORDER_NICE)
-    except OSError:
-        pass
+    yield_cpu_to_control()
     case = load_case(conf.case, conf.scenario)
     names = expected or process_names([str(g) for g in case.gens.ids],
                                       [str(a) for a in case.areas.ids])

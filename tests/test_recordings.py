@@ -296,3 +296,18 @@ def test_replay_pause_and_step(tmp_path):
     finally:
         router.close()
     assert n == 3
+
+
+def test_recorder_yields_the_cpu_to_the_control_processes():
+    """The recorder runs in Linux's SCHED_IDLE class, and the threads it starts afterwards
+    (Zenoh's) inherit it."""
+    code = ("import os, threading\n"
+            "from recordings.recorder import yield_cpu_to_control\n"
+            "yield_cpu_to_control()\n"
+            "seen = []\n"
+            "t = threading.Thread(target=lambda: seen.append(os.sched_getscheduler(0)))\n"
+            "t.start(); t.join()\n"
+            "print(os.sched_getscheduler(0) == os.SCHED_IDLE, seen[0] == os.SCHED_IDLE)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["True", "True"]
