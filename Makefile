@@ -9,6 +9,8 @@ $(BIN)/eagc: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e ".[test]"
+	@# byte-compiled once here: every process a run spawns imports these modules again
+	$(BIN)/python -m compileall -q agents coordinator eagc plant_sim recordings topology wire
 	touch $(BIN)/eagc
 
 setup: $(BIN)/eagc

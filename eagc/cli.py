@@ -1,4 +1,8 @@
-"""The ``eagc`` command: one sub-command per verb module in :mod:`eagc.verbs`."""
+"""The ``eagc`` command: one sub-command per verb module in :mod:`eagc.verbs`.
+
+Nothing heavy is imported at module level: every process ``eagc run`` spawns imports this
+module again as its ``__main__`` (the ``spawn`` start method), and needs none of it.
+"""
 
 from __future__ import annotations
 
@@ -6,12 +10,6 @@ import argparse
 import importlib
 import os
 import sys
-
-from eagc.errors import UsageError
-from plant_sim.errors import ConvergenceError, PowerFlowError
-from recordings.mcapio import RecordingError
-from topology.errors import TopologyError
-from wire.impair import ImpairmentError
 
 VERBS = {
     "simulate": "run plant and controllers in one process",
@@ -69,6 +67,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from eagc.errors import UsageError
+    from plant_sim.errors import ConvergenceError, PowerFlowError
+    from recordings.mcapio import RecordingError
+    from topology.errors import TopologyError
+    from wire.impair import ImpairmentError
+
     args = build_parser().parse_args(argv)
     try:
         if getattr(args, "scenario", None):  # a shipped scenario's name or a path, from here on a path
