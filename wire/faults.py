@@ -58,6 +58,8 @@ class FaultPlan:
     def live_needs(self, need: list[tuple[str, int]], start: int = 0) -> list[tuple[str, int]]:
         """The (key, tick) messages still to wait for: not from a dead sender, not sent before
         the receiver's own (re)start tick ``start``."""
+        if not self.ticks and not start:
+            return need
         return [(key, t) for key, t in need
                 if t >= start and not self.down(expected_sender(key) or "", t)]
 

@@ -18,6 +18,7 @@ Encoding and decoding are pure functions; ``decode`` rejects what does not fit.
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from dataclasses import dataclass
@@ -143,61 +144,72 @@ def outside_window(msg: Message, now: float) -> bool:
 
 _ENVELOPE = {"v": int, "kind": str, "from": str, "seq": int, "tick": int, "t": float,
              "ttl": float, "val": dict}
+_ENVELOPE_KEYS = frozenset(_ENVELOPE)
+_NUMBER = (int, float)
+
+
+def _check_envelope(obj: Any) -> None:
+    """The first envelope rule ``obj`` breaks, raised as MessageError (none: returns)."""
+    if not isinstance(obj, dict):
+        raise MessageError("not a map")
+    if obj.keys() != _ENVELOPE_KEYS:
+        missing = sorted(_ENVELOPE_KEYS - set(obj))
+        raise MessageError(f"missing field '{missing[0]}'" if missing
+                           else f"unknown field '{sorted(set(obj) - _ENVELOPE_KEYS)[0]}'")
+    for name, typ in _ENVELOPE.items():
+        value = obj[name]
+        ok = isinstance(value, _NUMBER if typ is float else typ) and not isinstance(value, bool)
+        if not ok:
+            raise MessageError(f"field '{name}' must be {typ.__name__}")
 
 
 def decode(data: bytes) -> Message:
-    """Parse and validate a payload; raises MessageError naming the first rule broken."""
+    """Parse and validate a payload; raises MessageError naming the first rule broken.
+
+    The checks are ordered cheapest first and written for the hot path: every process
+    decodes every message it receives, every tick."""
     try:
         obj = msgpack.unpackb(data, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types on garbage
         raise MessageError(f"undecodable: {type(exc).__name__}") from None
-    if not isinstance(obj, dict):
-        raise MessageError("not a map")
-    if set(obj) != set(_ENVELOPE):
-        missing = sorted(set(_ENVELOPE) - set(obj))
-        raise MessageError(f"missing field '{missing[0]}'" if missing
-                           else f"unknown field '{sorted(set(obj) - set(_ENVELOPE))[0]}'")
-    for name, typ in _ENVELOPE.items():
-        value = obj[name]
-        ok = isinstance(value, typ) and not isinstance(value, bool)
-        if typ is float:
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-        if not ok:
-            raise MessageError(f"field '{name}' must be {typ.__name__}")
+    _check_envelope(obj)
+    kind, t, ttl = obj["kind"], obj["t"], obj["ttl"]
     if obj["v"] != SCHEMA_VERSION:
         raise MessageError(f"schema version {obj['v']} (expected {SCHEMA_VERSION})")
-    spec = KINDS.get(obj["kind"])
+    spec = KINDS.get(kind)
     if spec is None:
-        raise MessageError(f"unknown kind {obj['kind']!r}")
+        raise MessageError(f"unknown kind {kind!r}")
     if obj["seq"] < 0 or obj["tick"] < 0:
         raise MessageError("negative seq or tick")
-    if not (math.isfinite(obj["t"]) and obj["t"] >= 0 and math.isfinite(obj["ttl"])
-            and obj["ttl"] > 0):
+    if not (math.isfinite(t) and t >= 0 and math.isfinite(ttl) and ttl > 0):
         raise MessageError("t must be finite >= 0 and ttl finite > 0")
     val = obj["val"]
-    if obj["kind"] == "eos":  # the total, "n:<key>" sent and "r:<reason>" rejected counts,
-        extra = set(val) - set(spec.fields)  # and "first" seq of a restarted process's life
+    fields = spec.fields
+    if kind == "eos":  # the total, "n:<key>" sent and "r:<reason>" rejected counts,
+        extra = set(val) - set(fields)  # and "first" seq of a restarted process's life
         bad = [f for f in extra
                if not (isinstance(f, str) and (f[:2] in ("n:", "r:") or f == "first"))]
         if bad or "messages" not in val:
             raise MessageError("eos: values are 'messages', 'first', 'n:<key>' and "
                                "'r:<reason>' counts")
-        spec = Kind(spec.layer, {**spec.fields, **{f: "count" for f in sorted(extra)}}, spec.info)
-    if set(val) != set(spec.fields):
-        missing = sorted(set(spec.fields) - set(val))
-        raise MessageError(f"{obj['kind']}: missing value '{missing[0]}'" if missing
-                           else f"{obj['kind']}: unknown value '{sorted(set(val) - set(spec.fields))[0]}'")
+        fields = {**fields, **{f: "count" for f in sorted(extra)}}
+    if val.keys() != fields.keys():
+        missing = sorted(set(fields) - set(val))
+        raise MessageError(f"{kind}: missing value '{missing[0]}'" if missing
+                           else f"{kind}: unknown value '{sorted(set(val) - set(fields))[0]}'")
     out: dict[str, float] = {}
-    for f in spec.fields:
+    for f in fields:
         x = val[f]
-        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-            raise MessageError(f"{obj['kind']}: value '{f}' must be a finite number")
-        lo, hi = BOUNDS.get(f, (-math.inf, math.inf))
+        if isinstance(x, bool) or not isinstance(x, _NUMBER) or not math.isfinite(x):
+            raise MessageError(f"{kind}: value '{f}' must be a finite number")
+        lo, hi = BOUNDS.get(f, _UNBOUNDED)
         if not lo <= x <= hi:
-            raise MessageError(f"{obj['kind']}: value '{f}' out of physical bounds")
+            raise MessageError(f"{kind}: value '{f}' out of physical bounds")
         out[f] = float(x)
-    return Message(obj["kind"], obj["from"], obj["seq"], obj["tick"], float(obj["t"]),
-                   float(obj["ttl"]), out)
+    return Message(kind, obj["from"], obj["seq"], obj["tick"], float(t), float(ttl), out)
+
+
+_UNBOUNDED = (-math.inf, math.inf)
 
 
 def decode_or_none(data: bytes | Message | None) -> Message | None:
@@ -289,6 +301,7 @@ def peek(data: bytes) -> tuple[str, str, int] | None:
     return kind, sender, seq
 
 
+@functools.lru_cache(maxsize=4096)
 def expected_sender(key_expr: str) -> str | None:
     """The only process allowed to publish on a key (None: any, e.g. fate records)."""
     parts = key_expr.split("/")
