@@ -51,6 +51,13 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
         node.announce()
         peers = [p for p in process_names(logic.gens, logic.areas) if p != "plant"]
         wait_for_peers(node, peers + (["recorder"] if wait_for_recorder else []))
+
+        def monitor(k: int) -> None:
+            """Publish the monitoring values of tick k (x is still x(t_k)). Lock-step: while
+            the agents compute (throughput); real time: once the u(k) are in (latency)."""
+            for o in logic.monitor(k):
+                out.send(o)
+
         wall0 = time.monotonic()
         step_s = 1e-3  # longest integration step so far (real time keeps room for it)
         for k in range(n_ticks + 1):
@@ -64,9 +71,8 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
                 published_ns.append(time.time_ns())
             for o in outs:
                 out.send(o)
-            for o in logic.monitor(k):  # while the agents work on this tick
-                out.send(o)
             if conf.clock == "lockstep":
+                monitor(k)  # while the agents work on tick k
                 physical = box.take_all(plan.live_needs(logic.needs(k)))
                 msgs, fates = receive(inbox, physical, logic.inputs(), k,
                                       lambda key: out.keys.fate("plant", key))
@@ -81,6 +87,7 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
                     box.wait_for([(key, k) for key, _ in plan.live_needs(logic.needs(k))],
                                  start_by - time.monotonic())
                 box.drain()
+                monitor(k)  # after the u(k) are in: the agents have the cores first
                 send_fates(box, out, k)
                 logic.apply({key: m for key in logic.u_keys if (m := box.latest(key))}, k)
                 box.forget_before(k)
