@@ -84,7 +84,7 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
             eq = node.subscribe(f"eagc/{conf.run_id}/*/*/eos")
             def start(name: str, fn, *args) -> None:
                 p = ctx.Process(target=run_process, args=(name, fn, *args), name=name)
-                p.start()
+                _start_ignoring_sigint(p)
                 children[name] = Child(name, p)
                 if not quiet:
                     print(f"eagc run: started {name} (pid {p.pid})", file=sys.stderr, flush=True)
@@ -119,6 +119,20 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
     elif status != 130:
         print(f"eagc run: failed; the recording so far is in {mcap_path}", file=sys.stderr)
     return status
+
+
+def _start_ignoring_sigint(p: mp.process.BaseProcess) -> None:
+    """Start a child that ignores SIGINT (the disposition survives the exec). A Ctrl-C in a
+    terminal reaches the whole process group; the launcher alone takes it and stops every
+    child with SIGTERM, so none is interrupted in the middle of its imports (a traceback).
+    A SIGINT meanwhile stays pending for the launcher (blocked, not lost)."""
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        p.start()
+    finally:
+        signal.signal(signal.SIGINT, handler)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 def _import_for_summary() -> None:

@@ -191,3 +191,20 @@ def test_sigint_stops_every_process_cleanly(tmp_path):
         assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text()
     msgs = recorded(tmp_path / "run.mcap")  # the recorder finished a readable file
     assert len(msgs) > 100
+
+
+@pytest.mark.parametrize("when", [r"started plant \(pid \d+\)",  # most still importing
+                                  r"lockstep:\s+[1-9]"])  # running
+def test_ctrl_c_to_the_process_group_prints_no_traceback(tmp_path, when):
+    """Ctrl-C in a terminal reaches the whole process group, children still importing their
+    code included: every process ends quietly, the launcher with 130."""
+    proc = subprocess.Popen([*EAGC, "run", "five_bus", "--duration", "30", "--out", str(tmp_path)],
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    out = _Lines(proc)
+    out.wait_for(when, 60)
+    os.killpg(proc.pid, signal.SIGINT)
+    assert proc.wait(30) == 130
+    time.sleep(0.3)
+    text = "\n".join(line for _, line in out.lines)
+    assert "Traceback" not in text and "KeyboardInterrupt" not in text, text
+    assert not (tmp_path / "summary.json").exists()

@@ -34,8 +34,8 @@ def run_process(name: str, fn: Callable[..., int] | str, *args: Any) -> None:
     """Entry of a spawned process: SIGTERM behaves like SIGINT, errors are one line, exit code set.
 
     ``fn`` may be named as "module:function" (imported here, so the launcher need not)."""
-    signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
+        signal.signal(signal.SIGTERM, _raise_interrupt)
         if isinstance(fn, str):
             import importlib
 
