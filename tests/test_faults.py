@@ -446,3 +446,42 @@ def test_coordinator_restarted_takes_over_again(tmp_path):
     original = _peak(t, f, 1.0, 20.0)
     assert _peak(t, f, 40.0, 60.0) < 0.2 * original
     assert _peak(t, f, 58.0, 60.0) < 1.0
+
+
+def test_processes_started_by_hand_with_a_fault_and_resume(tmp_path):
+    """By hand: G1 kills itself at its fault time (exit by SIGKILL); started again with
+    ``--resume`` it takes over at restart_at, and the recording equals the in-process one.
+    ``--resume`` for a process the scenario does not restart is a one-line usage error."""
+    from wire.transport import free_tcp_endpoint, open_router
+
+    sc = scenario(tmp_path, [{"process": "gen/G1", "kill_at": 1.5, "restart_at": 3.0}],
+                  duration=5.0)
+    endpoint = free_tcp_endpoint()
+    common = ["five_bus", "--control", "eagc", "--scenario", sc, "--run-id", "resume",
+              "--connect", endpoint]
+    bad = subprocess.run([*EAGC, "agent", "gen", "G2", *common, "--resume"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "does not restart gen/G2" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
+    case = load_case("five_bus", sc)
+    cmds = [["record", *common, "-o", str(tmp_path / "run.mcap")], ["coordinator", *common]]
+    cmds += [["agent", "area", str(a), *common] for a in case.areas.ids]
+    cmds += [["agent", "gen", str(g), *common] for g in case.gens.ids]
+    cmds += [["plant", *common]]
+    router = open_router(endpoint)
+    try:
+        procs = {c[2] if c[0] == "agent" else c[0]: subprocess.Popen(
+            [*EAGC, *c], stderr=subprocess.PIPE, text=True) for c in cmds}
+        _, err = procs["G1"].communicate(timeout=120)
+        assert procs["G1"].returncode == -9, err  # its scheduled fault
+        again = subprocess.Popen([*EAGC, "agent", "gen", "G1", *common, "--resume"],
+                                 stderr=subprocess.PIPE, text=True)
+        for name, p in [*procs.items(), ("G1 again", again)]:
+            if name != "G1":
+                _, err = p.communicate(timeout=240)
+                assert p.returncode == 0, (name, err)
+    finally:
+        router.close()
+    ref = tmp_path / "inproc.mcap"
+    record_in_process(case, "eagc", ref, scenario=sc)
+    _same_bytes(tmp_path / "run.mcap", ref)

@@ -1,14 +1,37 @@
 """Start one process of a run by hand: ``eagc plant``, ``eagc agent gen|area ID``,
 ``eagc coordinator``, ``eagc record``. All need ``--run-id`` and ``--connect`` (a Zenoh
-router, e.g. the endpoint an ``eagc run`` printed, or ``zenohd``)."""
+router, e.g. the endpoint an ``eagc run`` printed, or ``zenohd``). A process the scenario
+faults kills itself at its ``kill_at`` (exit by SIGKILL); start it again with ``--resume``
+for its second life from the scenario's ``restart_at``, as ``eagc run`` does."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
+from eagc.errors import UsageError
 from eagc.verbs.run import add_run_arguments, check_run_arguments, config_from_args
 from wire.process import run_process
+
+
+def add_resume_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--resume", action="store_true",
+                   help="the restarted life of a process the scenario faults: start at its "
+                        "restart_at, re-synchronised from its upper neighbour")
+
+
+def resume_tick(args: argparse.Namespace, process: str) -> int | None:
+    """With ``--resume``: the tick the scenario restarts ``process`` at (else None)."""
+    if not args.resume:
+        return None
+    from topology import load_case
+    from wire.faults import FaultPlan
+
+    tick = FaultPlan.for_case(load_case(args.case, args.scenario)).restart_tick(process)
+    if tick is None:
+        raise UsageError(f"--resume: the scenario does not restart {process} "
+                         "(no [[scenario.fault]] with its restart_at)")
+    return tick
 
 
 def add_plant_arguments(p: argparse.ArgumentParser) -> None:
@@ -28,26 +51,31 @@ def add_agent_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("layer", choices=["gen", "area"], help="generator agent or area agent")
     p.add_argument("id", help="generator or area id")
     add_run_arguments(p, need_id=True)
+    add_resume_argument(p)
 
 
 def agent(args: argparse.Namespace) -> int:
     from agents.process import area_main, gen_main
 
     check_run_arguments(args)
+    name = f"{args.layer}/{args.id}"
+    start = resume_tick(args, name)
     fn = gen_main if args.layer == "gen" else area_main
-    run_process(f"{args.layer}/{args.id}", fn, config_from_args(args, solve_operating_point=False), args.id)
+    run_process(name, fn, config_from_args(args, solve_operating_point=False), args.id, start)
     return 0
 
 
 def add_coordinator_arguments(p: argparse.ArgumentParser) -> None:
     add_run_arguments(p, need_id=True)
+    add_resume_argument(p)
 
 
 def coordinator(args: argparse.Namespace) -> int:
     from coordinator.process import main
 
     check_run_arguments(args)
-    run_process("coordinator", main, config_from_args(args, solve_operating_point=False))
+    start = resume_tick(args, "coordinator")
+    run_process("coordinator", main, config_from_args(args, solve_operating_point=False), start)
     return 0
 
 
