@@ -25,6 +25,7 @@ from agents.component import (
     component_step,
     initial_component_state,
 )
+from agents.lqr import OverLive
 from agents.params import AgentParams, Periods
 from topology.case import Case
 from wire.outputs import Out
@@ -125,7 +126,8 @@ class AreaLogic:
         self.tie = (self.area_prm.tie_schedule, 1.0)  # last usable (export, freq)
         self._q = float(case.areas.Q_area[a])
         self._R = case.gens.R[prm.area_gens[a]]
-        self._by_live: dict[tuple[bool, ...], tuple[AreaParams, np.ndarray]] = {}
+        self._params_for = OverLive((self.area_prm, self.agc_prm.participation),
+                                    self._solve_over)
 
     def resume(self, last_zr: Message | None) -> None:
         """Restarted: the tie-line and ACE integrals from the last z_r this agent published
@@ -139,23 +141,16 @@ class AreaLogic:
         """Which generators sent a z_c that is still within its time to live."""
         return now - self.zc_at <= self.zc_ttl + 1e-9
 
-    def _params_for(self, live: np.ndarray) -> tuple[AreaParams, np.ndarray]:
+    def _solve_over(self, live: np.ndarray) -> tuple[AreaParams, np.ndarray]:
         """Area LQR and AGC participation over the live generators (eq. 12 re-solved)."""
-        if live.all():
-            return self.area_prm, self.agc_prm.participation
-        key = tuple(bool(x) for x in live)
-        if key not in self._by_live:
-            gain, share = np.zeros(len(live)), np.zeros(len(live))
-            part = np.zeros(len(live))
-            if live.any():
-                sub = area_params(self.area_prm.period, self.area_prm.tie_schedule, self._q,
-                                  self._R[live])
-                gain[live], share[live] = sub.gain, sub.share
-                p = self.agc_prm.participation[live]
-                part[live] = p / p.sum()
-            self._by_live[key] = (dataclasses.replace(self.area_prm, gain=gain, share=share),
-                                  part)
-        return self._by_live[key]
+        gain, share, part = np.zeros(len(live)), np.zeros(len(live)), np.zeros(len(live))
+        if live.any():
+            sub = area_params(self.area_prm.period, self.area_prm.tie_schedule, self._q,
+                              self._R[live])
+            gain[live], share[live] = sub.gain, sub.share
+            p = self.agc_prm.participation[live]
+            part[live] = p / p.sum()
+        return dataclasses.replace(self.area_prm, gain=gain, share=share), part
 
     def inputs(self) -> list[str]:
         return [self.tie_key, self.us_key, *self.zc_keys]

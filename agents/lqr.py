@@ -25,3 +25,22 @@ def integrator_lqr_gain(q: float, r_weights: np.ndarray) -> np.ndarray:
         raise ValueError(f"LQR weights must be positive (Q={q}, R={r_weights.tolist()})")
     p = np.sqrt(q / np.sum(1.0 / r_weights))
     return p / r_weights
+
+
+class OverLive:
+    """Parameters re-solved over the live members of a layer (a generator of an area, an
+    area of the system), cached per live set: ``self(live)`` is ``full`` when every member
+    is live, else ``solve(live)`` (computed once per mask). The degraded modes of
+    docs/protocol.md; ``solve`` returns full-size values with zeros for the dead members."""
+
+    def __init__(self, full, solve):
+        self.full, self.solve = full, solve
+        self._cache: dict[bytes, object] = {}
+
+    def __call__(self, live: np.ndarray):
+        if live.all():
+            return self.full
+        key = np.asarray(live, bool).tobytes()
+        if key not in self._cache:
+            self._cache[key] = self.solve(np.asarray(live, bool))
+        return self._cache[key]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agents.lqr import OverLive
 from agents.params import Periods
 from coordinator.system import SystemParams, system_params, system_step
 from topology.case import Case
@@ -27,21 +28,17 @@ class CoordinatorLogic:
         self.zr_msg: list[Message | None] = [None] * len(self.areas)
         self._R = np.asarray(case.areas.R_system, float)
         self._q = float(case.control["eagc"]["Q_system"])
-        self._by_live: dict[tuple[bool, ...], SystemParams] = {}
+        self._params_for = OverLive(prm, self._solve_over)
 
     def resume(self, last: Message | None) -> None:
         """Restarted: nothing to restore (z_s is recomputed from the areas' z_r)."""
 
-    def _params_for(self, live: np.ndarray) -> SystemParams:
-        if live.all():
-            return self.prm
-        key = tuple(bool(x) for x in live)
-        if key not in self._by_live:
-            gain = np.zeros(len(live))
-            if live.any():
-                gain[live] = system_params(self.prm.period, self._q, self._R[live]).gain
-            self._by_live[key] = SystemParams(self.prm.period, gain)
-        return self._by_live[key]
+    def _solve_over(self, live: np.ndarray) -> SystemParams:
+        """The system LQR over the live areas (eq. 13 re-solved)."""
+        gain = np.zeros(len(live))
+        if live.any():
+            gain[live] = system_params(self.prm.period, self._q, self._R[live]).gain
+        return SystemParams(self.prm.period, gain)
 
     def inputs(self) -> list[str]:
         return list(self.zr_keys)
