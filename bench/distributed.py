@@ -4,6 +4,9 @@
     with the monolithic run (``eagc simulate``'s vectorised loop) measured in the same run;
   * real time at speed 1: latency from the plant publishing meas(k) to u(k) reaching it,
     its distribution (percentiles, histogram figure docs/figures/latency_realtime.png);
+  * the floor of both on this machine: a skeleton of a five_bus tick (one plant-like
+    process, four agents that answer at once, a recorder-like subscriber), lock-step
+    and paced at 20 ms, through the same transport, with nothing computed;
   * ieee39 with one process per generator agent: wall time and memory per process
     (peak RSS and PSS, read from /proc while the run goes).
 
@@ -161,6 +164,103 @@ def bare_round_trip(n: int = 400, gap_s: float = 0.02) -> dict:
             **{f"p{p}": round(float(np.percentile(r, p)), 1) for p in (50, 99)}}
 
 
+def _skeleton_agent(endpoint: str, i: int, lifetime_s: float, express: bool) -> None:
+    """An agent that does no work: answers meas(k) on its key with a payload of u's size."""
+    from wire.transport import Node
+
+    with Node(endpoint, "bench", f"agent{i}", express=express) as node:
+
+        class _Reply:
+            def put(self, item) -> None:
+                node.put_bytes(f"eagc/bench/gen/{i}/u", item.payload[:60])
+
+        node.subscribe(f"eagc/bench/plant/{i}/meas", _Reply())  # type: ignore[arg-type]
+        time.sleep(lifetime_s)
+
+
+def _skeleton_recorder(endpoint: str, lifetime_s: float, express: bool) -> None:
+    """Subscribes to everything, like the recorder (same scheduling class), stores nothing."""
+    from recordings.recorder import yield_cpu_to_control
+    from wire.transport import Node
+
+    yield_cpu_to_control()
+    with Node(endpoint, "bench", "recorder", express=express) as node:
+        node.subscribe("eagc/bench/**")
+        time.sleep(lifetime_s)
+
+
+def skeleton(n_agents: int = 4, ticks: int = 3000, gap_s: float = 0.0) -> dict:
+    """Baseline: the message pattern of a five_bus tick with nothing computed. A plant-like
+    process puts one 110-byte meas to each of ``n_agents`` agent processes, which answer at
+    once; a recorder-like process subscribes to all. Lock-step (``gap_s`` 0): ticks as fast
+    as the replies allow, the floor of the tick loop; paced (one tick per ``gap_s``): the
+    latency from the first put to each reply, the floor of meas(k) -> u(k) in real time.
+    Puts are batched in lock-step and express when paced, as in the runs."""
+    import multiprocessing as mp
+    import threading as th
+
+    from wire.transport import Node, free_tcp_endpoint, open_router
+
+    endpoint = free_tcp_endpoint()
+    router = open_router(endpoint)
+    ctx = mp.get_context("spawn")
+    life, express = 20.0 + ticks * max(gap_s, 0.003), gap_s > 0
+    procs = [ctx.Process(target=_skeleton_agent, args=(endpoint, i, life, express), daemon=True)
+             for i in range(n_agents)]
+    procs.append(ctx.Process(target=_skeleton_recorder, args=(endpoint, life, express),
+                             daemon=True))
+    for p in procs:
+        p.start()
+    cond = th.Condition()
+    state = {"got": 0, "t0": 0.0}
+    latency: list[float] = []
+
+    class _Replies:
+        def put(self, item) -> None:
+            with cond:
+                latency.append((time.perf_counter() - state["t0"]) * 1e6)
+                state["got"] += 1
+                if state["got"] >= n_agents:
+                    cond.notify()
+
+    try:
+        with Node(endpoint, "bench", "plant", express=express) as node:
+            node.subscribe("eagc/bench/gen/*/u", _Replies())  # type: ignore[arg-type]
+            payload = b"x" * 110
+
+            def tick(timeout: float) -> bool:
+                with cond:
+                    state["got"], state["t0"] = 0, time.perf_counter()
+                for i in range(n_agents):
+                    node.put_bytes(f"eagc/bench/plant/{i}/meas", payload)
+                with cond:
+                    return cond.wait_for(lambda: state["got"] >= n_agents, timeout)
+
+            deadline = time.monotonic() + 30.0
+            while not tick(0.2):  # until every agent answers
+                if time.monotonic() > deadline:
+                    raise RuntimeError("skeleton agents did not come up")
+            for _ in range(50):  # warm up
+                tick(1.0)
+            latency.clear()
+            t0 = time.perf_counter()
+            for _ in range(ticks):
+                if gap_s:
+                    time.sleep(gap_s)
+                tick(1.0)
+            loop = time.perf_counter() - t0
+    finally:
+        for p in procs:
+            p.kill()
+        router.close()
+    lat = np.array(latency)
+    out = {"agents": n_agents, "ticks": ticks, "unit": "us",
+           **{f"p{p}": round(float(np.percentile(lat, p)), 1) for p in (50, 90, 99)}}
+    if not gap_s:
+        out["per_tick_ms"] = round(1e3 * loop / ticks, 3)
+    return out
+
+
 def _memory_of(pid: int) -> tuple[int, int]:
     """(peak RSS, current PSS) of a process in kB (0, 0 once it is gone)."""
     try:
@@ -220,12 +320,18 @@ def main() -> int:
     ls = lockstep("five_bus", "eagc", 60.0, args.repeat)
     ls["monolithic_s"] = round(mono, 3)
     ls["ratio_to_monolithic"] = round(ls["wall_s"] / mono, 2)
+    floor = skeleton(4, 3000)
+    ls["skeleton_per_tick_ms"] = floor["per_tick_ms"]
+    ls["ratio_per_tick_to_skeleton"] = round(ls["per_tick_ms"] / floor["per_tick_ms"], 2)
     res["five_bus_eagc_60s_lockstep"] = ls
     print(f"lock-step five_bus 60 s: {ls}", file=sys.stderr)
     lat = realtime_latency(20.0, args.figure)
     base = bare_round_trip()
     lat["baseline_bare_round_trip"] = base
     lat["ratio_p50_to_bare_round_trip"] = round(lat["p50"] / base["p50"], 2)
+    paced = skeleton(4, 1000, 0.02)
+    lat["baseline_skeleton_paced"] = paced
+    lat["ratio_p50_to_skeleton"] = round(lat["p50"] / paced["p50"], 2)
     res["realtime_latency_five_bus_20s"] = lat
     print(f"real-time latency: {lat}", file=sys.stderr)
     res["ieee39_eagc_10s_lockstep"] = ieee39_memory(10.0)
