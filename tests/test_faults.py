@@ -485,3 +485,35 @@ def test_processes_started_by_hand_with_a_fault_and_resume(tmp_path):
     ref = tmp_path / "inproc.mcap"
     record_in_process(case, "eagc", ref, scenario=sc)
     _same_bytes(tmp_path / "run.mcap", ref)
+
+
+def test_resync_fetch_waits_for_the_holder_and_tells_nothing_from_no_answer():
+    """The query a restarted process sends: a holder with nothing answers so at once (None);
+    a holder whose queryable appears only later is still heard (the query is asked again)."""
+    import threading
+    import time
+
+    from wire.transport import Node, free_tcp_endpoint, open_router
+
+    endpoint = free_tcp_endpoint()
+    router = open_router(endpoint)
+    held: dict[str, bytes] = {}
+    try:
+        with Node(endpoint, "rs", "area/1") as holder, Node(endpoint, "rs", "gen/G1") as asker:
+            holder.serve_latest("eagc/rs/gen/G1/zc", held.get)
+            time.sleep(0.3)
+            t0 = time.monotonic()
+            assert asker.fetch("eagc/rs/gen/G1/zc", patience_s=5.0) is None
+            assert time.monotonic() - t0 < 2.0  # a definite "nothing", not the patience
+            held["eagc/rs/gen/G1/zc"] = b"last z_c"
+            assert asker.fetch("eagc/rs/gen/G1/zc") == b"last z_c"
+            with Node(endpoint, "rs", "area/2") as late:
+                held2 = {"eagc/rs/gen/G4/zc": b"G4's"}
+                timer = threading.Timer(0.5, late.serve_latest, ("eagc/rs/gen/G4/zc", held2.get))
+                timer.start()
+                t0 = time.monotonic()
+                assert asker.fetch("eagc/rs/gen/G4/zc", patience_s=10.0) == b"G4's"
+                assert time.monotonic() - t0 >= 0.4
+                timer.join()
+    finally:
+        router.close()

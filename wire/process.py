@@ -297,11 +297,11 @@ def serve(conf: RunConfig, process: str, build, realtime, watch=None,
         box.since_tick = start
         for key in logic.inputs():
             node.serve_latest(key, box.latest_payload)
+        plan = plan_of(conf)
         if resume is not None:
-            logic.resume(_fetch_message(node, getattr(logic, "resync_key", None)))
+            logic.resume(_fetch_message(node, logic, plan, start))
         done = watch(node, logic) if watch else None
         inbox = inbox_of(conf, process, logic.per.tick)
-        plan = plan_of(conf)
         node.announce()
         if conf.clock == "lockstep":
             run_lockstep(logic, box, out, n_ticks, inbox, plan, start)
@@ -314,9 +314,12 @@ def serve(conf: RunConfig, process: str, build, realtime, watch=None,
     return 0
 
 
-def _fetch_message(node: Node, key: str | None):
-    """The message a peer holds for ``key`` (decoded), or None."""
-    if key is None:
+def _fetch_message(node: Node, logic, plan: FaultPlan, start: int):
+    """The last message the restarted ``logic`` published on its resync key, as its upper
+    neighbour holds it (decoded); None if the neighbour holds none or is down at ``start``
+    (as eagc.inprocess rules it)."""
+    key, holder = getattr(logic, "resync_key", None), getattr(logic, "resync_from", None)
+    if key is None or holder is None or plan.down(holder, start):
         return None
     return decode_or_none(node.fetch(key))
 

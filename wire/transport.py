@@ -23,6 +23,7 @@ from wire.auth import tag
 from wire.protocol import ROOT, Message, check_id, encode
 
 _SESSION_TIMEOUT_S = 10.0
+NOTHING_HELD = b"eagc: nothing received on this key"  # serve_latest's answer without data
 
 
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
@@ -153,15 +154,29 @@ class Node:
             data = lookup(key)
             if data is not None:
                 query.reply(key, data)
+            else:  # a definite "nothing received on it", unlike no answer at all
+                query.reply_err(NOTHING_HELD)
 
         self._subs.append(self.session.declare_queryable(key_expr, on_query))
 
-    def fetch(self, key: str, timeout_s: float = 2.0) -> bytes | None:
-        """The payload some peer holds for ``key`` (see ``serve_latest``), or None."""
-        for reply in self.session.get(key, timeout=timeout_s):
-            if reply.ok is not None:
-                return reply.ok.payload.to_bytes()
-        return None
+    def fetch(self, key: str, patience_s: float = 10.0, timeout_s: float = 1.0) -> bytes | None:
+        """The payload a peer holds for ``key`` (see ``serve_latest``); None if it holds none.
+        Asked again until a peer answers: a session just opened may not yet route the
+        query to the holder's queryable. None, with a line on stderr, after ``patience_s``."""
+        deadline = time.monotonic() + patience_s
+        while True:
+            for reply in self.session.get(key, timeout=timeout_s):
+                if reply.ok is not None:
+                    return reply.ok.payload.to_bytes()
+                if reply.err is not None and reply.err.payload.to_bytes() == NOTHING_HELD:
+                    return None
+            if time.monotonic() > deadline:
+                import sys
+
+                print(f"{self.process}: no peer answered for {key} within {patience_s:g} s; "
+                      "starting from rest", file=sys.stderr, flush=True)
+                return None
+            time.sleep(0.05)
 
     def watch_liveliness(self, key_expr: str, q: queue.Queue | None = None) -> queue.Queue:
         """Queue of (process name, alive: bool, wall time ns) for tokens under ``key_expr``."""
