@@ -18,13 +18,12 @@ from topology import load_case
 from wire.impair import receive
 from wire.process import (
     Outbox,
-    Rejoins,
+    Peers,
     inbox_of,
     plan_of,
     rejected_counts,
     send_fates,
     subscribe_inputs,
-    wait_for_peers,
 )
 from wire.runconf import RunConfig, process_names
 from wire.transport import Node
@@ -47,10 +46,10 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
         published_ns: list[int] = []  # when meas(k) went out (real time, --latency-log)
         if conf.latency_log:
             box.arrivals = []
-        rejoins = Rejoins(node)
+        peers = Peers(node)
         node.announce()
-        peers = [p for p in process_names(logic.gens, logic.areas) if p != "plant"]
-        wait_for_peers(node, peers + (["recorder"] if wait_for_recorder else []))
+        others = [p for p in process_names(logic.gens, logic.areas) if p != "plant"]
+        peers.wait_alive(others + (["recorder"] if wait_for_recorder else []))
 
         def monitor(k: int) -> None:
             """Publish the monitoring values of tick k (x is still x(t_k)). Lock-step: while
@@ -65,7 +64,7 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
             if conf.clock == "realtime":
                 _sleep_until(wall0 + k * logic.tick / conf.speed)
             elif back := plan.restarting_at(k):
-                rejoins.wait(back)  # a restarted agent must hear tick k
+                peers.wait_back(back)  # a restarted agent must hear tick k
             outs = logic.local(k)
             if box.arrivals is not None:
                 published_ns.append(time.time_ns())

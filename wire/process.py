@@ -53,22 +53,51 @@ def run_process(name: str, fn: Callable[..., int] | str, *args: Any) -> None:
     sys.exit(code)
 
 
+class Peers:
+    """The run's processes as this node's liveliness subscription sees them: who holds a
+    token now (``alive``) and who got one again after losing it (``back``: a faulted
+    process restarted). One subscription serves both waits."""
+
+    def __init__(self, node: Node):
+        self.q = node.watch_liveliness(f"eagc/{node.run_id}/alive/**")
+        self.alive: set[str] = set()
+        self.gone: set[str] = set()
+        self.back: set[str] = set()
+
+    def _wait(self, names: list[str], have: set[str], word: str, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not set(names) <= have:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                missing = sorted(set(names) - have)
+                raise PeerTimeoutError(f"not {word} after {timeout_s:g} s: {', '.join(missing)}")
+            try:
+                who, up, _ = self.q.get(timeout=min(left, 0.5))
+            except queue.Empty:
+                continue
+            if up:
+                self.alive.add(who)
+                if who in self.gone:
+                    self.back.add(who)
+            else:
+                self.alive.discard(who)
+                self.gone.add(who)
+                self.back.discard(who)
+
+    def wait_alive(self, names: list[str], timeout_s: float = 60.0) -> None:
+        """Block until every process in ``names`` holds its liveliness token."""
+        self._wait(names, self.alive, "alive", timeout_s)
+        time.sleep(0.1)  # let the peers' subscriptions settle on every route
+
+    def wait_back(self, names: list[str], timeout_s: float = 60.0) -> None:
+        """Block until every process in ``names`` has lost its token and holds it again."""
+        self._wait(names, self.back, "back", timeout_s)
+        time.sleep(0.05)  # let its subscriptions settle on every route
+
+
 def wait_for_peers(node: Node, names: list[str], timeout_s: float = 60.0) -> None:
     """Block until every process in ``names`` holds its liveliness token."""
-    q = node.watch_liveliness(f"eagc/{node.run_id}/alive/**")
-    alive: set[str] = set()
-    deadline = time.monotonic() + timeout_s
-    while not set(names) <= alive:
-        left = deadline - time.monotonic()
-        if left <= 0:
-            missing = sorted(set(names) - alive)
-            raise PeerTimeoutError(f"not alive after {timeout_s:g} s: {', '.join(missing)}")
-        try:
-            who, up, _ = q.get(timeout=min(left, 0.5))
-        except queue.Empty:
-            continue
-        (alive.add if up else alive.discard)(who)
-    time.sleep(0.1)  # let the peers' subscriptions settle on every route
+    Peers(node).wait_alive(names, timeout_s)
 
 
 def die() -> None:
@@ -77,33 +106,6 @@ def die() -> None:
     sys.stderr.flush()
     time.sleep(0.2)
     os.kill(os.getpid(), signal.SIGKILL)
-
-
-class Rejoins:
-    """Tells when a faulted process is back: its token went away and came again."""
-
-    def __init__(self, node: Node):
-        self.q = node.watch_liveliness(f"eagc/{node.run_id}/alive/**")
-        self.gone: set[str] = set()
-        self.back: set[str] = set()
-
-    def wait(self, names: list[str], timeout_s: float = 60.0) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not set(names) <= self.back:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                missing = sorted(set(names) - self.back)
-                raise PeerTimeoutError(f"not back after {timeout_s:g} s: {', '.join(missing)}")
-            try:
-                who, up, _ = self.q.get(timeout=min(left, 0.5))
-            except queue.Empty:
-                continue
-            if not up:
-                self.gone.add(who)
-                self.back.discard(who)
-            elif who in self.gone:
-                self.back.add(who)
-        time.sleep(0.05)  # let its subscriptions settle on every route
 
 
 class Outbox:
