@@ -63,7 +63,6 @@ class Mailbox:
         self.fates: list[tuple[str, Message, Fate]] = []
         self.arrivals: list[tuple[str, int, int]] | None = None  # (key, tick, receive ns)
         self.lock = threading.Condition(threading.RLock())
-        self._filed = 0  # deliveries so far (pump waits for this to change)
         self._want: list[tuple[str, int]] | None = None  # what take_all waits for
         self.on_filed: Callable[[], None] | None = None
 
@@ -97,18 +96,18 @@ class Mailbox:
         """Wait (if ``block``, up to ``timeout``) until something new has been delivered;
         False if nothing came."""
         with self.lock:
-            seen = self._filed
+            seen = self.received
             self._pull()
             self._release()
-            if self._filed != seen or not block:
-                return self._filed != seen
+            if self.received != seen or not block:
+                return self.received != seen
             if self._held:  # wake up when the next held-back message is due
                 wait = max(0.0, self._held[0][0] - self.clock())
                 timeout = wait if timeout is None else min(timeout, wait)
             self.lock.wait(timeout)
             self._pull()
             self._release()
-            return self._filed != seen
+            return self.received != seen
 
     def drain(self) -> None:
         """Deliver what has arrived or is due now, without waiting."""
@@ -132,7 +131,7 @@ class Mailbox:
         try:
             msg = decode(item.payload)
         except MessageError as exc:
-            self.rejected[_reason(str(exc))] += 1
+            self.rejected[exc.rule] += 1
             return
         allowed = expected_sender(item.key)
         if allowed is not None and msg.sender != allowed:
@@ -163,8 +162,7 @@ class Mailbox:
         if self.now is not None and msg.kind != "eos" and outside_window(msg, self.now):
             self.rejected[OUTSIDE_WINDOW] += 1
             return
-        self.received += 1
-        self._filed += 1
+        self.received += 1  # deliveries so far (pump waits for this to change)
         self._box[(key, msg.tick)] = msg
         old = self._latest.get(key)
         if old is None or msg.tick >= old.tick:
@@ -235,14 +233,3 @@ class Mailbox:
         with self.lock:
             for k in [k for k in self._box if k[1] < tick]:
                 del self._box[k]
-
-
-def _reason(text: str) -> str:
-    """The rule a payload broke, without the values that broke it (a stable counter key)."""
-    head = text.split(" (")[0]
-    for rule in ("undecodable", "not a map", "missing field", "unknown field", "finite number",
-                 "out of physical bounds", "schema version", "unknown kind", "negative",
-                 "t must be", "missing value", "unknown value", "eos: values", "must be"):
-        if rule in head:
-            return rule
-    return head[:40]

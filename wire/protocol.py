@@ -83,7 +83,12 @@ _ID = re.compile(r"^[A-Za-z0-9_.-]+$")
 
 
 class MessageError(ValueError):
-    """A payload that is not a valid message; the text says which rule it broke."""
+    """A payload that is not a valid message; the text says which rule it broke, with the
+    values that broke it; ``rule`` names the rule alone (a stable counter key)."""
+
+    def __init__(self, text: str, rule: str):
+        super().__init__(text)
+        self.rule = rule
 
 
 def check_id(what: str, value: str) -> str:
@@ -99,6 +104,12 @@ def key(run_id: str, layer: str, ident: str, kind: str, target: str | None = Non
     if target is not None:
         parts.append(check_id("target", str(target)))
     return "/".join(parts)
+
+
+def relative_key(key_expr: str) -> str:
+    """A key without its ``eagc/<run-id>/`` prefix (the same in every run)."""
+    parts = key_expr.split("/", 2)
+    return parts[2] if len(parts) == 3 else key_expr
 
 
 def run_prefix(run_id: str) -> str:
@@ -117,11 +128,16 @@ class Message:
     val: dict[str, float]
 
 
+def _is_eos_count(field: str) -> bool:
+    """An eos value besides ``messages``: "n:<key>" sent, "r:<reason>" rejected, "first"."""
+    return field[:2] in ("n:", "r:") or field == "first"
+
+
 def encode(msg: Message) -> bytes:
     """msgpack bytes of a message (fields in a fixed order, floats as float64)."""
     fields = list(KINDS[msg.kind].fields)
     if msg.kind == "eos":
-        fields += sorted(f for f in msg.val if f[:2] in ("n:", "r:") or f == "first")
+        fields += sorted(f for f in msg.val if _is_eos_count(f))
     return msgpack.packb({
         "v": SCHEMA_VERSION, "kind": msg.kind, "from": msg.sender, "seq": int(msg.seq),
         "tick": int(msg.tick), "t": float(msg.t), "ttl": float(msg.ttl),
@@ -151,16 +167,18 @@ _NUMBER = (int, float)
 def _check_envelope(obj: Any) -> None:
     """The first envelope rule ``obj`` breaks, raised as MessageError (none: returns)."""
     if not isinstance(obj, dict):
-        raise MessageError("not a map")
+        raise MessageError("not a map", "not a map")
     if obj.keys() != _ENVELOPE_KEYS:
         missing = sorted(_ENVELOPE_KEYS - set(obj))
-        raise MessageError(f"missing field '{missing[0]}'" if missing
-                           else f"unknown field '{sorted(set(obj) - _ENVELOPE_KEYS)[0]}'")
+        if missing:
+            raise MessageError(f"missing field '{missing[0]}'", "missing field")
+        unknown = sorted(set(obj) - _ENVELOPE_KEYS)[0]
+        raise MessageError(f"unknown field '{unknown}'", "unknown field")
     for name, typ in _ENVELOPE.items():
         value = obj[name]
         ok = isinstance(value, _NUMBER if typ is float else typ) and not isinstance(value, bool)
         if not ok:
-            raise MessageError(f"field '{name}' must be {typ.__name__}")
+            raise MessageError(f"field '{name}' must be {typ.__name__}", "must be")
 
 
 def decode(data: bytes) -> Message:
@@ -171,40 +189,44 @@ def decode(data: bytes) -> Message:
     try:
         obj = msgpack.unpackb(data, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types on garbage
-        raise MessageError(f"undecodable: {type(exc).__name__}") from None
+        raise MessageError(f"undecodable: {type(exc).__name__}", "undecodable") from None
     _check_envelope(obj)
     kind, t, ttl = obj["kind"], obj["t"], obj["ttl"]
     if obj["v"] != SCHEMA_VERSION:
-        raise MessageError(f"schema version {obj['v']} (expected {SCHEMA_VERSION})")
+        raise MessageError(f"schema version {obj['v']} (expected {SCHEMA_VERSION})",
+                           "schema version")
     spec = KINDS.get(kind)
     if spec is None:
-        raise MessageError(f"unknown kind {kind!r}")
+        raise MessageError(f"unknown kind {kind!r}", "unknown kind")
     if obj["seq"] < 0 or obj["tick"] < 0:
-        raise MessageError("negative seq or tick")
+        raise MessageError("negative seq or tick", "negative")
     if not (math.isfinite(t) and t >= 0 and math.isfinite(ttl) and ttl > 0):
-        raise MessageError("t must be finite >= 0 and ttl finite > 0")
+        raise MessageError("t must be finite >= 0 and ttl finite > 0", "t must be")
     val = obj["val"]
     fields = spec.fields
     if kind == "eos":  # the total, "n:<key>" sent and "r:<reason>" rejected counts,
         extra = set(val) - set(fields)  # and "first" seq of a restarted process's life
         bad = [f for f in extra
-               if not (isinstance(f, str) and (f[:2] in ("n:", "r:") or f == "first"))]
+               if not (isinstance(f, str) and _is_eos_count(f))]
         if bad or "messages" not in val:
             raise MessageError("eos: values are 'messages', 'first', 'n:<key>' and "
-                               "'r:<reason>' counts")
+                               "'r:<reason>' counts", "eos: values")
         fields = {**fields, **{f: "count" for f in sorted(extra)}}
     if val.keys() != fields.keys():
         missing = sorted(set(fields) - set(val))
-        raise MessageError(f"{kind}: missing value '{missing[0]}'" if missing
-                           else f"{kind}: unknown value '{sorted(set(val) - set(fields))[0]}'")
+        if missing:
+            raise MessageError(f"{kind}: missing value '{missing[0]}'", "missing value")
+        unknown = sorted(set(val) - set(fields))[0]
+        raise MessageError(f"{kind}: unknown value '{unknown}'", "unknown value")
     out: dict[str, float] = {}
     for f in fields:
         x = val[f]
         if isinstance(x, bool) or not isinstance(x, _NUMBER) or not math.isfinite(x):
-            raise MessageError(f"{kind}: value '{f}' must be a finite number")
+            raise MessageError(f"{kind}: value '{f}' must be a finite number", "finite number")
         lo, hi = BOUNDS.get(f, _UNBOUNDED)
         if not lo <= x <= hi:
-            raise MessageError(f"{kind}: value '{f}' out of physical bounds")
+            raise MessageError(f"{kind}: value '{f}' out of physical bounds",
+                               "out of physical bounds")
         out[f] = float(x)
     return Message(kind, obj["from"], obj["seq"], obj["tick"], float(t), float(ttl), out)
 
@@ -277,7 +299,7 @@ class Keys:
 
     def fate(self, receiver: str, key: str) -> str:
         """Fate record of a message on ``key`` as ``receiver`` saw it."""
-        return f"{ROOT}/{self.run}/fate/{receiver}/{key.split('/', 2)[2]}"
+        return f"{ROOT}/{self.run}/fate/{receiver}/{relative_key(key)}"
 
     def clock(self) -> str:
         return key(self.run, "replay", "clock", "clock")
