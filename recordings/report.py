@@ -15,7 +15,7 @@ from recordings.mcapio import Recording, case_from_recording, iter_messages, ope
 from recordings.trajectory import trajectories
 from topology.case import Case
 from wire.faults import FaultPlan
-from wire.protocol import Message, decode_or_none
+from wire.protocol import Message, decode_or_none, relative_key
 
 
 @dataclass
@@ -60,7 +60,7 @@ def message_accounting(messages, faulted: tuple[str, ...] = ()) -> dict[str, Any
     undecodable = 0
     decoded = []
     for key, data, *_ in messages:
-        rel = key.split("/", 2)[2] if key.count("/") >= 2 else key
+        rel = relative_key(key)
         msg = decode_or_none(data)
         if msg is None:
             undecodable += 1

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from wire.outputs import Out
-from wire.protocol import OUTSIDE_WINDOW, Message, stale
+from wire.protocol import OUTSIDE_WINDOW, Message, relative_key, stale
 
 DELAY_KINDS = ("const", "uniform", "normal", "exponential")
 # the links that cross between layers (a generator agent sits at its unit: meas and u stay local)
@@ -67,12 +67,6 @@ class Fate:
 
 
 CLEAN = Fate(False, 0.0, 1, "")
-
-
-def rel_key(key: str) -> str:
-    """The key without its ``eagc/<run-id>/`` prefix."""
-    parts = key.split("/", 2)
-    return parts[2] if len(parts) == 3 else key
 
 
 def _num(where: str, raw: dict, name: str, lo: float, hi: float = math.inf, default=None) -> float:
@@ -194,7 +188,7 @@ class ImpairedInbox:
 
     def _link(self, key: str) -> Link | None:
         if key not in self._links:
-            rk = rel_key(key)
+            rk = relative_key(key)
             rule = next((r for r in self.rules if r.applies(self.receiver, rk)), None)
             self._links[key] = None if rule is None else Link(rule, self.seed, self.receiver, rk,
                                                               self.tick)

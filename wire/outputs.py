@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from wire.protocol import Message
+from wire.protocol import Message, relative_key
 
 
 @dataclass(frozen=True)
@@ -45,7 +45,7 @@ class Numberer:
         """The eos message: total and per-key counts of the data messages published (keys
         without their ``eagc/<run-id>/`` prefix, so the bytes do not depend on the run id)."""
         val = {"messages": float(self.sent)}
-        val.update({f"n:{k.split('/', 2)[2]}": float(n - self.first)
+        val.update({f"n:{relative_key(k)}": float(n - self.first)
                     for k, n in sorted(self.seq.items())})
         if self.first:  # this life's numbers start here (the report accounts from it)
             val["first"] = float(self.first)
