@@ -18,7 +18,15 @@ import dataclasses
 
 import numpy as np
 
-from agents.area import AgcState, AreaParams, AreaState, agc_step, area_params, area_step
+from agents.area import (
+    AgcParams,
+    AgcState,
+    AreaParams,
+    AreaState,
+    agc_step,
+    area_params,
+    area_step,
+)
 from agents.component import (
     ComponentParams,
     ComponentState,
@@ -126,8 +134,7 @@ class AreaLogic:
         self.tie = (self.area_prm.tie_schedule, 1.0)  # last usable (export, freq)
         self._q = float(case.areas.Q_area[a])
         self._R = case.gens.R[prm.area_gens[a]]
-        self._params_for = OverLive((self.area_prm, self.agc_prm.participation),
-                                    self._solve_over)
+        self._params_for = OverLive((self.area_prm, self.agc_prm), self._solve_over)
 
     def resume(self, last_zr: Message | None) -> None:
         """Restarted: the tie-line and ACE integrals from the last z_r this agent published
@@ -141,7 +148,7 @@ class AreaLogic:
         """Which generators sent a z_c that is still within its time to live."""
         return now - self.zc_at <= self.zc_ttl + 1e-9
 
-    def _solve_over(self, live: np.ndarray) -> tuple[AreaParams, np.ndarray]:
+    def _solve_over(self, live: np.ndarray) -> tuple[AreaParams, AgcParams]:
         """Area LQR and AGC participation over the live generators (eq. 12 re-solved)."""
         gain, share, part = np.zeros(len(live)), np.zeros(len(live)), np.zeros(len(live))
         if live.any():
@@ -150,7 +157,8 @@ class AreaLogic:
             gain[live], share[live] = sub.gain, sub.share
             p = self.agc_prm.participation[live]
             part[live] = p / p.sum()
-        return dataclasses.replace(self.area_prm, gain=gain, share=share), part
+        return (dataclasses.replace(self.area_prm, gain=gain, share=share),
+                dataclasses.replace(self.agc_prm, participation=part))
 
     def inputs(self) -> list[str]:
         return [self.tie_key, self.us_key, *self.zc_keys]
@@ -178,7 +186,7 @@ class AreaLogic:
             if key in msgs:
                 m = msgs[key]
                 self.z_c[j], self.zc_at[j], self.zc_ttl[j] = m.val["z_c"], m.t, m.ttl
-        prm, participation = self._params_for(self.live(now))
+        prm, agc = self._params_for(self.live(now))
         if per.is_area_tick(k):
             if (due := per.system_command_due(k)) is not None:
                 self.us_taken = due
@@ -195,8 +203,6 @@ class AreaLogic:
                            {"z_r": self.st.z_r, "ace": ace, "tie_integral": self.st.tie_integral,
                             "agc_integral": self.agc_st.integral}))
         if self.control == "agc" and per.is_agc_tick(k):
-            agc = dataclasses.replace(self.agc_prm, participation=participation) \
-                if participation is not self.agc_prm.participation else self.agc_prm
             self.agc_st, self.v_up = agc_step(agc, self.agc_st, tie_export, freq)
         for j, g in enumerate(self.gens):
             out.append(Out(self.keys.cmd(self.area_id, g), "cmd", k, now, per.ttl(per.area),

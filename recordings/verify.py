@@ -87,7 +87,7 @@ def verify(path: Path, process: str) -> VerifyResult:
     inbox = inbox_for(rules, seed, process, tick)
     n_ticks = len(run.traj["t"]) - 1
     plan = FaultPlan.for_case(run.case)
-    kill, restart = plan.kill_tick(process), plan.restart_tick(process)
+    restart = plan.restart_tick(process)
     start = 0
     checked: Counter[str] = Counter()
 
@@ -106,7 +106,7 @@ def verify(path: Path, process: str) -> VerifyResult:
         return None
 
     for k in range(n_ticks + 1):
-        if kill is not None and kill <= k and (restart is None or k < restart):
+        if plan.down(process, k):
             continue  # killed by its scheduled fault
         if k == restart:  # started again: re-synchronised as the live shell does it
             logic = _logic(run, process, keys)
