@@ -4,7 +4,9 @@ liveliness. Thin: all message content lives in :mod:`wire.protocol`.
 A process opens one session (``Node``) that connects to the run's endpoint (the launcher's
 embedded router on loopback, or a router given with ``--connect``), with multicast
 scouting off. Every put carries a Zenoh timestamp from the session's hybrid logical clock.
-Subscriptions deliver into a ``queue.Queue`` (a control loop reads it in its own time).
+Subscriptions deliver each sample, as a ``Received``, to anything with a ``put``: a
+``queue.Queue`` or a process's mailbox (wire.mailbox), which files it in the callback.
+Queryables answer a restarted peer with the last payload received on a key.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import json
 import os
 import queue
 import socket
+import sys
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -171,8 +174,6 @@ class Node:
                 if reply.err is not None and reply.err.payload.to_bytes() == NOTHING_HELD:
                     return None
             if time.monotonic() > deadline:
-                import sys
-
                 print(f"{self.process}: no peer answered for {key} within {patience_s:g} s; "
                       "starting from rest", file=sys.stderr, flush=True)
                 return None
