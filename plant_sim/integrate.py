@@ -25,6 +25,22 @@ RADAU_A = np.array([
     [(16 - _S6) / 36, (16 + _S6) / 36, 1 / 9],
 ])
 
+
+def _extrapolation() -> np.ndarray:
+    """E with Z_next = Z_last @ E.T - Z_last[:, 2]: the last step's collocation polynomial
+    (through 0 at s = 0 and Z_i at s = c_i) evaluated at the next step's stages s = 1 + c_i
+    (Hairer & Wanner, Solving ODEs II, IV.8: the starting values of RADAU5)."""
+    nodes = np.concatenate([[0.0], RADAU_C])
+    E = np.empty((3, 3))
+    for i, s in enumerate(1.0 + RADAU_C):
+        for j in range(3):
+            others = np.delete(nodes, j + 1)
+            E[i, j] = np.prod((s - others) / (nodes[j + 1] - others))
+    return E
+
+
+RADAU_EXTRAPOLATE = _extrapolation()
+
 Rhs = Callable[[float, np.ndarray, np.ndarray], np.ndarray]  # f(t, X (n,3), t_stages) -> (n,3)
 Jac = Callable[[float, np.ndarray], sp.spmatrix]
 
@@ -38,12 +54,14 @@ class RadauStepper:
         self._lu = None
         self._h = None
         self._z_prev: np.ndarray | None = None  # last step's stage increments (predictor)
+        self._eta = 1.0  # estimated rate factor theta/(1-theta) of the last Newton solve
         self.stats = {"steps": 0, "newton_iterations": 0, "factorisations": 0, "rhs_calls": 0}
 
     def invalidate(self) -> None:
         """Forget the factorisation and predictor (after a change of structure or inputs)."""
         self._lu = None
         self._z_prev = None
+        self._eta = 1.0
 
     def _factor(self, t: float, x: np.ndarray, h: float) -> None:
         J = self.jac(t, x)
@@ -81,13 +99,15 @@ class RadauStepper:
         # are seen on the correct side whatever the rounding of t + h
         ts = t + np.minimum(RADAU_C, 1.0 - 1e-9) * h
         if self._z_prev is not None and self._z_prev.shape == (n, 3):
-            Z = self._z_prev.copy()  # predictor: the last step's increments (same h)
+            # predictor: the last step's collocation polynomial, extrapolated (same h)
+            Z = self._z_prev @ RADAU_EXTRAPOLATE.T - self._z_prev[:, 2:3]
         else:
             f0 = self.rhs(t, x[:, None], np.array([t]))[:, 0]
             self.stats["rhs_calls"] += 1
             Z = np.outer(f0, RADAU_C * h)  # predictor: explicit Euler to each stage
         scale = self.tol * (1.0 + np.abs(x))
         prev = np.inf
+        eta = self._eta
         for it in range(self.max_iter):
             F = self.rhs(t, x[:, None] + Z, ts)
             self.stats["rhs_calls"] += 1
@@ -96,11 +116,17 @@ class RadauStepper:
             Z += dZ
             self.stats["newton_iterations"] += 1
             err = np.max(np.abs(dZ) / scale[:, None])
-            if err <= 1.0:
+            if it > 0:
+                rate = err / prev  # contraction of simplified Newton
+                if rate >= 0.9:
+                    break
+                eta = rate / (1.0 - rate)
+            # converged when the estimated error left, eta * |dZ|, is within tol
+            # (Hairer & Wanner IV.8 (8.10)); eta of the first iteration from the last step
+            if eta * err <= 1.0:
                 self.stats["steps"] += 1
                 self._z_prev = Z
+                self._eta = max(eta, 1e-2) ** 0.8
                 return x + Z[:, 2]
-            if it > 0 and err > 0.9 * prev:
-                break
             prev = err
         raise ConvergenceError("Newton iteration of the Radau stages did not converge")

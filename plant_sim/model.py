@@ -17,6 +17,7 @@ Functions accept one state (n,) or several stacked as columns (n, k).
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -28,6 +29,7 @@ from topology.case import Case
 # smallest X/R of an RL load (x_L >= LOAD_MIN_Q_RATIO * r_L); loads with less reactive
 # power get a shunt capacitor that supplies the difference at the operating point.
 LOAD_MIN_Q_RATIO = 0.1
+DENSE_MAX_STATES = 128  # up to this many states the rhs multiplies by dense matrices
 
 
 @dataclass(frozen=True)
@@ -72,6 +74,16 @@ class Plant:
     @property
     def n(self) -> int:
         return self.lay.n
+
+    @cached_property
+    def linear(self) -> np.ndarray | sp.csr_matrix:
+        """A for products: dense for small plants (scipy.sparse's per-call cost dominates)."""
+        return self.A.toarray() if self.n <= DENSE_MAX_STATES else self.A
+
+    @cached_property
+    def load_coupling(self) -> np.ndarray | sp.csr_matrix:
+        """A_load_v for products, dense like ``linear`` for small plants."""
+        return self.A_load_v.toarray() if self.n <= DENSE_MAX_STATES else self.A_load_v
 
 
 def build_plant(case: Case) -> tuple[Plant, np.ndarray]:
@@ -256,12 +268,12 @@ def rhs(p: Plant, x: np.ndarray, u: np.ndarray, load_scale: np.ndarray,
     """
     lay = p.lay
     col = (lambda a: a) if x.ndim == 1 else (lambda a: a[:, None] if a.ndim == 1 else a)
-    dx = p.A @ x
+    dx = p.linear @ x
     dx += col(p.c)
     dx[lay.valve] += col(u / p.T_g)
     # loads: voltage coupling times the load factor (eq. 2 with L, R scaled by 1/factor)
     ls = col(np.asarray(load_scale, float))
-    coupling = p.A_load_v @ x
+    coupling = p.load_coupling @ x
     dx[lay.iload_d] += ls * coupling[lay.iload_d]
     dx[lay.iload_q] += ls * coupling[lay.iload_q]
     # generator EMF and electrical power (the nonlinearity P_e = f_1 of eq. 1)

@@ -29,10 +29,16 @@ class PlantSimulator:
         self._pending_trips = list(self.dist.line_trips)
         self._breaks = self.dist.breakpoints()
         self.stepper = RadauStepper(self._rhs, self._jac, self.plant.n)
+        self._scales_at = b""  # stage times of the disturbance factors held in _scales
+        self._scales: tuple[np.ndarray, np.ndarray] = (np.empty(0), np.empty(0))
 
     # integrator callbacks: the inputs held over the step are in self._u
     def _rhs(self, t: float, X: np.ndarray, ts: np.ndarray) -> np.ndarray:
-        return rhs(self.plant, X, self._u, self.dist.load_scale(ts), self.dist.res_scale(ts))
+        key = ts.tobytes()  # every Newton iteration of a step asks at the same stage times
+        if key != self._scales_at:
+            self._scales_at = key
+            self._scales = self.dist.load_scale(ts), self.dist.res_scale(ts)
+        return rhs(self.plant, X, self._u, *self._scales)
 
     def _jac(self, t: float, x: np.ndarray):
         tm = np.array([t + 1e-12])

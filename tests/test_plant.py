@@ -126,3 +126,28 @@ def test_line_trip_redistributes_flow():
     assert not sim.plant.line_on[trip]
     assert sim.x[lay.il_d.start + trip] == 0.0
     assert np.all(np.abs(sim.x[lay.omega] - 1) < 0.05)  # stays synchronised
+
+
+def test_radau_predictor_extrapolates_a_cubic_exactly():
+    """The stage predictor (the last step's collocation polynomial) is exact for any cubic."""
+    from plant_sim.integrate import RADAU_C, RADAU_EXTRAPOLATE
+
+    coef = np.array([[0.3, -1.2, 0.7, 2.5], [1.0, 0.0, -0.4, 0.1]])  # two states, t^0..t^3
+    def x(t: float) -> np.ndarray:
+        return coef @ (t ** np.arange(4))
+    t0, h = 0.37, 0.02
+    last = np.stack([x(t0 + c * h) - x(t0) for c in RADAU_C], axis=1)
+    nxt = np.stack([x(t0 + h + c * h) - x(t0 + h) for c in RADAU_C], axis=1)
+    pred = last @ RADAU_EXTRAPOLATE.T - last[:, 2:3]
+    assert np.max(np.abs(pred - nxt)) < 1e-13
+    assert np.max(np.abs(last - nxt)) > 1e-3  # the old guess (same increments) is not
+
+
+def test_radau_newton_converges_in_few_iterations():
+    """With the extrapolated predictor and the rate-based stop, a closed-loop-like run (inputs
+    changing every tick) needs at most 4 simplified-Newton iterations per step on average."""
+    sim = PlantSimulator(load_case("five_bus"))
+    for k in range(500):
+        sim.advance(np.full(sim.case.gens.n, 1e-3 * np.sin(k / 25)), 0.02)
+    st = sim.stepper.stats
+    assert st["newton_iterations"] / st["steps"] <= 4.0
