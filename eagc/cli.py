@@ -11,6 +11,11 @@ import importlib
 import os
 import sys
 
+# One BLAS thread per process (set before numpy loads; an explicit setting wins): the
+# matrices are small, and a run has a dozen processes on a few cores. OpenBLAS's own pool
+# costs every process ~0.1 s of CPU at import and competes with the control processes.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 VERBS = {
     "simulate": "run plant and controllers in one process",
     "run": "run every layer as its own process over Zenoh, recorded to MCAP",
