@@ -2,12 +2,12 @@
 
 The launcher opens an embedded Zenoh router on loopback (unless ``--connect`` names one),
 starts the recorder, the coordinator, the area agents, the generator agents and the plant
-as separate processes with the ``spawn`` start method, shows progress from the plant's
-grid messages, reports a process that dies (its name and exit code, or the loss of its
-liveliness token), stops everything on Ctrl-C, and finally computes ``summary.json``
-from the recording ``run.mcap``. A process the scenario faults kills itself at its fault
-time; the launcher starts it again at the restart time (in lock-step at once: it waits
-for the restart tick itself, and the plant waits for it).
+as separate processes with the ``spawn`` start method, shows progress (it asks the plant
+for its newest grid message twice a second), reports a process that dies (its name and
+exit code, or the loss of its liveliness token), stops everything on Ctrl-C, and finally
+computes ``summary.json`` from the recording ``run.mcap``. A process the scenario faults
+kills itself at its fault time; the launcher starts it again at the restart time (in
+lock-step at once: it waits for the restart tick itself, and the plant waits for it).
 """
 
 from __future__ import annotations
@@ -22,13 +22,14 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
+from multiprocessing.connection import wait as wait_for_exits
 from pathlib import Path
 
 from topology import load_case
 from topology.case import Case
 from wire.faults import FaultPlan
 from wire.process import run_process
-from wire.protocol import Keys, decode
+from wire.protocol import Keys, decode, decode_or_none
 from wire.runconf import RunConfig, process_names
 from wire.transport import Node, free_tcp_endpoint, open_router
 
@@ -80,7 +81,6 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
     try:
         with Node(conf.endpoint, conf.run_id, "launcher") as node:
             lq = node.watch_liveliness(f"eagc/{conf.run_id}/alive/**")
-            gq = node.subscribe(Keys(conf.run_id).grid())
             eq = node.subscribe(f"eagc/{conf.run_id}/*/*/eos")
             def start(name: str, fn, *args) -> None:
                 p = ctx.Process(target=run_process, args=(name, fn, *args), name=name)
@@ -96,7 +96,8 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
             if not quiet:
                 print(f"eagc run: {len(children)} processes, run id {conf.run_id}, "
                       f"endpoint {conf.endpoint}", file=sys.stderr, flush=True)
-            status = _monitor(children, lq, gq, eq, case, duration, conf, quiet,
+            status = _monitor(children, lq, lambda: _plant_tick(node, conf), eq, case,
+                              duration, conf, quiet,
                               lambda name, k: start(name, *_restart_target(conf, name, k)))
     except KeyboardInterrupt:
         status = 130
@@ -141,11 +142,19 @@ def _import_for_summary() -> None:
     import recordings.report  # noqa: F401
 
 
-def _monitor(children: dict[str, Child], lq: queue.Queue, gq: queue.Queue, eq: queue.Queue,
+def _plant_tick(node: Node, conf: RunConfig) -> int | None:
+    """The tick of the plant's newest grid message (None before the first or no answer)."""
+    answer = node.ask(Keys(conf.run_id).grid(), timeout_s=0.2)
+    return decode_or_none(answer).tick if answer else None  # type: ignore[union-attr]
+
+
+def _monitor(children: dict[str, Child], lq: queue.Queue, plant_tick, eq: queue.Queue,
              case: Case, duration: float, conf: RunConfig, quiet: bool, restart,
              grace_s: float = 0.05) -> int:
     """Watch exit codes, liveliness and progress until every child has ended; start a faulted
-    process again when its restart is due (``restart(name, tick)``)."""
+    process again when its restart is due (``restart(name, tick)``). Sleeps on the children's
+    exit (``wait`` on their sentinels) between checks; asks the plant for its tick
+    (``plant_tick()``) only to show progress or to time a real-time restart."""
     tick = float(case.control["component_period_s"])
     plan = FaultPlan.for_case(case)
     label = f"run {case.name} {conf.control} {conf.clock}"
@@ -160,11 +169,11 @@ def _monitor(children: dict[str, Child], lq: queue.Queue, gq: queue.Queue, eq: q
         _drain(eq, lambda item: finished.add(decode(item.payload).sender))
         _drain(lq, lambda item: vanished.setdefault(item[0], item[2])
                if not item[1] and item[0] in children else None)
-        try:
-            while True:
-                t_sim = decode(gq.get_nowait().payload).tick * tick
-        except (queue.Empty, ValueError):
-            pass
+        now = time.monotonic()
+        show = not quiet and now - last_print > 0.5
+        timing = conf.clock == "realtime" and bool(pending)
+        if (show or timing) and (k_now := plant_tick()) is not None:
+            t_sim = k_now * tick
         for name, k in list(pending.items()):
             # lock-step: at once (it waits for its tick); real time: when the plant is there,
             # or at once if that is past the end (it then just ends, with its eos)
@@ -212,12 +221,12 @@ def _monitor(children: dict[str, Child], lq: queue.Queue, gq: queue.Queue, eq: q
             if not quiet:
                 print(f"{label}: {duration:6.1f}/{duration:.1f} s (100 %)", file=sys.stderr)
             return 0
-        now = time.monotonic()
-        if not quiet and now - last_print > 0.5:
+        if show:
             last_print = now
             print(f"{label}: {t_sim:6.1f}/{duration:.1f} s ({100 * t_sim / duration:3.0f} %)",
                   file=sys.stderr, flush=True)
-        time.sleep(0.005)
+        running = [c.proc.sentinel for c in children.values() if c.name not in ended]
+        wait_for_exits(running, timeout=0.02 if timing else 0.05)
 
 
 def _drain(q: queue.Queue, fn) -> None:

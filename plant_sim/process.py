@@ -41,6 +41,8 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
         plan = plan_of(conf)
         for key in logic.inputs():
             node.serve_latest(key, box.latest_payload)
+        newest_grid: dict[str, bytes] = {}  # the launcher asks for it to show progress
+        node.serve_latest(out.keys.grid(), newest_grid.get)
         if conf.clock == "realtime":
             box.impair, box.speed = inbox, conf.speed
         published_ns: list[int] = []  # when meas(k) went out (real time, --latency-log)
@@ -55,7 +57,7 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
             """Publish the monitoring values of tick k (x is still x(t_k)). Lock-step: while
             the agents compute (throughput); real time: once the u(k) are in (latency)."""
             for o in logic.monitor(k):
-                out.send(o)
+                newest_grid[o.key] = out.send(o)
 
         wall0 = time.monotonic()
         step_s = 1e-3  # longest integration step so far (real time keeps room for it)

@@ -13,7 +13,7 @@ def tables() -> str:
     k = Keys("RUN")
     keys = [("meas", k.meas("G1"), "plant", "generator agent G1"),
             ("tie", k.tie("1"), "plant", "area agent 1"),
-            ("grid", k.grid(), "plant", "recorder, launcher"),
+            ("grid", k.grid(), "plant", "recorder (the launcher queries the newest)"),
             ("zc", k.zc("G1"), "generator agent G1", "its area agent"),
             ("u", k.u("G1"), "generator agent G1", "plant"),
             ("cmd", k.cmd("1", "G1"), "area agent 1", "generator agent G1"),

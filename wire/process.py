@@ -118,8 +118,9 @@ class Outbox:
         self.keys = Keys(conf.run_id)
         self.numbers = Numberer(node.process, first)
 
-    def send(self, out: Out) -> None:
-        self.node.put(out.key, self.numbers.message(out))
+    def send(self, out: Out) -> bytes:
+        """Publish one message; returns its payload."""
+        return self.node.put(out.key, self.numbers.message(out))
 
     def end_of_stream(self, rejected: dict[str, int] | None = None) -> None:
         """Tell the recorder how many data messages this process published, per key, and how

@@ -68,7 +68,8 @@ KINDS: dict[str, Kind] = {
                "system command for one area, coordinator -> area agent (eqs. 9, 13)"),
     "grid": Kind("plant", {"load_p": "pu total load", "res_p": "pu total RES",
                            "energy_residual": "pu"},
-                 "whole-plant monitoring values, plant -> recorder and launcher"),
+                 "whole-plant monitoring values, plant -> recorder; the plant answers a "
+                 "query on its key with the newest (the launcher's progress)"),
     "fate": Kind("fate", {"sent_tick": "tick the message was sent for", "seq": "its sequence",
                           "dropped": "1 if dropped", "delay_s": "added delay, s",
                           "copies": "2 if duplicated"},

@@ -162,22 +162,28 @@ class Node:
 
         self._subs.append(self.session.declare_queryable(key_expr, on_query))
 
+    def ask(self, key: str, timeout_s: float = 1.0) -> bytes | bool | None:
+        """One query on ``key`` (see ``serve_latest``): the payload a peer holds, None if
+        the peer says it holds none, False if no peer answered within ``timeout_s``."""
+        for reply in self.session.get(key, timeout=timeout_s):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+            if reply.err is not None and reply.err.payload.to_bytes() == NOTHING_HELD:
+                return None
+        return False
+
     def fetch(self, key: str, patience_s: float = 10.0, timeout_s: float = 1.0) -> bytes | None:
         """The payload a peer holds for ``key`` (see ``serve_latest``); None if it holds none.
         Asked again until a peer answers: a session just opened may not yet route the
         query to the holder's queryable. None, with a line on stderr, after ``patience_s``."""
         deadline = time.monotonic() + patience_s
-        while True:
-            for reply in self.session.get(key, timeout=timeout_s):
-                if reply.ok is not None:
-                    return reply.ok.payload.to_bytes()
-                if reply.err is not None and reply.err.payload.to_bytes() == NOTHING_HELD:
-                    return None
+        while (answer := self.ask(key, timeout_s)) is False:
             if time.monotonic() > deadline:
                 print(f"{self.process}: no peer answered for {key} within {patience_s:g} s; "
                       "starting from rest", file=sys.stderr, flush=True)
                 return None
             time.sleep(0.05)
+        return answer
 
     def watch_liveliness(self, key_expr: str, q: queue.Queue | None = None) -> queue.Queue:
         """Queue of (process name, alive: bool, wall time ns) for tokens under ``key_expr``."""
