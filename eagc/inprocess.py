@@ -44,7 +44,7 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
     scenario = resolve_scenario(scenario) if scenario else None
     duration = float(duration if duration is not None else case.scenario.duration_s)
     keys = Keys(run_id)
-    plant = PlantLogic(case, keys)
+    plant = PlantLogic(case, keys, control)
     p_ref, schedule = operating_point(plant.sim.plant, plant.sim.x)
     prm = build_agent_params(case, p_ref, schedule)
     per = periods_of(case)

@@ -10,19 +10,22 @@ from plant_sim.simulator import PlantSimulator
 from topology.case import Case
 from topology.periods import periods_of
 from wire.outputs import Out
-from wire.protocol import Keys, Message, stale
+from wire.protocol import Keys, Message, grid_area_values, stale
 
 
 class PlantLogic:
     """Publishes meas/tie/grid of tick k, then integrates [t_k, t_k+1] with every u(k) held.
 
-    A generator whose last u is older than its time to live (its agent is gone) falls back
-    to primary control: its u decays to zero with ``stale_decay_s``.
+    ``tie`` goes out only at the ticks the area agents act under ``control`` (nobody reads
+    it in between); ``grid`` carries every area's tie-line values at every tick, for the
+    record. A generator whose last u is older than its time to live (its agent is gone)
+    falls back to primary control: its u decays to zero with ``stale_decay_s``.
     """
 
-    def __init__(self, case: Case, keys: Keys):
+    def __init__(self, case: Case, keys: Keys, control: str):
         self.sim = PlantSimulator(case)
         per = periods_of(case)
+        self.per, self.control = per, control
         self.tick = per.tick
         self.ttl = per.ttl(1)  # of what is used every tick
         self.tie_ttl = per.ttl(per.area)  # used by the area agents
@@ -46,13 +49,14 @@ class PlantLogic:
         sim, keys, t, ttl = self.sim, self.keys, k * self.tick, self.ttl
         x = sim.x
         gm = generator_measurements(sim.plant, x)
-        am = area_measurements(sim.plant, x)
         out = [Out(keys.meas(g), "meas", k, t, ttl, {"omega": gm.omega[i], "p_e": gm.p_e[i],
                                                      "p_m": gm.p_m[i], "valve": gm.valve[i]})
                for i, g in enumerate(self.gens)]
-        out += [Out(keys.tie(a), "tie", k, t, self.tie_ttl, {"tie_export": am.tie_export[j],
-                                                    "freq": am.freq[j]})
-                for j, a in enumerate(self.areas)]
+        if self.per.sends_commands(k, self.control):
+            am = area_measurements(sim.plant, x)
+            out += [Out(keys.tie(a), "tie", k, t, self.tie_ttl,
+                        {"tie_export": am.tie_export[j], "freq": am.freq[j]})
+                    for j, a in enumerate(self.areas)]
         return out
 
     def monitor(self, k: int) -> list[Out]:
@@ -60,10 +64,13 @@ class PlantLogic:
         network energy balance does not depend on u)."""
         sim, x = self.sim, self.sim.x
         eb = energy_balance(sim.plant, x, sim.derivative(self.u))
+        am = area_measurements(sim.plant, x)
         return [Out(self.keys.grid(), "grid", k, k * self.tick, self.ttl, {
             "load_p": float(np.sum(load_powers(sim.plant, x))),
             "res_p": float(np.sum(res_powers(sim.plant, x))),
-            "energy_residual": eb.residual})]
+            "energy_residual": eb.residual,
+            **grid_area_values(dict(zip(self.areas, am.tie_export, strict=True)),
+                               dict(zip(self.areas, am.freq, strict=True)))})]
 
     def needs(self, k: int) -> list[tuple[str, int]]:
         return [(key, k) for key in self.u_keys]

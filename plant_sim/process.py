@@ -34,7 +34,7 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
     with Node(conf.endpoint, conf.run_id, "plant", auth_key=conf.auth_key,
               express=conf.clock == "realtime") as node:
         out = Outbox(node, conf)
-        logic = PlantLogic(case, out.keys)
+        logic = PlantLogic(case, out.keys, conf.control)
         n_ticks = round((conf.duration or case.scenario.duration_s) / logic.tick)
         box = subscribe_inputs(node, logic.inputs(), conf.wait_timeout_s)
         inbox = inbox_of(conf, "plant", logic.tick)

@@ -2,7 +2,9 @@
 
 The arrays have the layout of ``eagc.simulate.Trajectory`` (docs/outputs.md). Values a
 layer sends only on its own ticks are held between them: z_r and z_s as the monolithic loop
-holds them; z_c, which generators send at the area period, is exact at area ticks.
+holds them; z_c, which generators send at the area period, is exact at area ticks. The
+tie-line values of every tick come from ``grid`` (schema 2; ``tie`` only goes out when
+the areas act), or from ``tie`` in recordings of schema 1, which sent it every tick.
 """
 
 from __future__ import annotations
@@ -40,6 +42,10 @@ def trajectories(case: Case, messages: Iterable[tuple[str, bytes | Message | Non
     out["z_s"] = np.full(n, np.nan)
     for name in ("load_p", "res_p", "energy_residual"):
         out[name] = np.array([grid[k].val[name] for k in range(n)]) if n else np.zeros(0)
+    for a, j in ai.items():
+        for field, name in (("tie_export", "tie_export"), ("freq", "area_freq")):
+            col = [grid[k].val.get(f"{field}:{a}", np.nan) for k in range(n)]
+            out[name][:, j] = col
     out["t"] = tick * np.arange(n)
     zr_at: dict[int, dict[int, float]] = {a: {} for a in range(na)}
     zc_at: dict[int, dict[int, float]] = {i: {} for i in range(ng)}
@@ -58,7 +64,7 @@ def trajectories(case: Case, messages: Iterable[tuple[str, bytes | Message | Non
                 zc_at[gi[ident]][k] = m.val["z_c"]
             elif kind == "u" and ident in gi:
                 out["u"][k, gi[ident]] = m.val["u"]
-            elif kind == "tie" and ident in ai:
+            elif kind == "tie" and ident in ai and np.isnan(out["tie_export"][k, ai[ident]]):
                 out["tie_export"][k, ai[ident]] = m.val["tie_export"]
                 out["area_freq"][k, ai[ident]] = m.val["freq"]
             elif kind == "zr" and ident in ai:

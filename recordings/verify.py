@@ -43,7 +43,7 @@ def processes_of(run: LoadedRun) -> list[str]:
 def _logic(run: LoadedRun, process: str, keys: Keys):
     case, control = run.case, run.control
     if process == "plant":
-        return PlantLogic(case, keys)
+        return PlantLogic(case, keys, control)
     p_ref, schedule = operating_point(*build_plant(case))
     per = periods_of(case)
     layer, _, ident = process.partition("/")

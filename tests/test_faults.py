@@ -108,7 +108,7 @@ def _msg(kind: str, sender: str, tick: int, ttl: float, **val) -> Message:
 
 def test_plant_holds_a_u_for_its_ttl_then_decays_it_to_primary_control():
     case = load_case("five_bus")
-    plant = PlantLogic(case, KEYS)
+    plant = PlantLogic(case, KEYS, "eagc")
     ttl = case.control["stale_periods"] * TICK
     plant.apply({KEYS.u("G1"): _msg("u", "gen/G1", 0, ttl, u=0.004)}, 0)
     held = []

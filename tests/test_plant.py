@@ -151,3 +151,31 @@ def test_radau_newton_converges_in_few_iterations():
         sim.advance(np.full(sim.case.gens.n, 1e-3 * np.sin(k / 25)), 0.02)
     st = sim.stepper.stats
     assert st["newton_iterations"] / st["steps"] <= 4.0
+
+
+@pytest.mark.parametrize("control", ["eagc", "agc"])
+def test_tie_goes_out_when_the_areas_act_and_grid_records_it_every_tick(control):
+    from plant_sim.logic import PlantLogic
+    from topology.periods import periods_of
+    from wire.protocol import Keys
+
+    case = load_case("five_bus")
+    keys, per = Keys("t"), periods_of(case)
+    plant = PlantLogic(case, keys, control)
+    u = np.full(case.gens.n, 2e-3)
+    sent_at = []
+    for k in range(per.agc + 1):
+        local = {o.key: o for o in plant.local(k)}
+        (grid,) = plant.monitor(k)
+        for a in case.areas.ids:
+            tie = local.get(keys.tie(str(a)))
+            assert (tie is not None) == per.sends_commands(k, control)
+            if tie is not None:
+                assert tie.val["tie_export"] == grid.val[f"tie_export:{a}"]
+                assert tie.val["freq"] == grid.val[f"freq:{a}"]
+        sent_at += [k] if keys.tie("1") in local else []
+        plant.apply({}, k)
+        plant.u[:] = u
+        plant.advance()
+    assert sent_at[:3] == [0, per.area, 2 * per.area] and per.agc in sent_at
+    assert len(sent_at) < per.agc // 2  # most ticks send no tie

@@ -55,7 +55,7 @@ def _payload(**over):
 
 
 @pytest.mark.parametrize("over,rule", [
-    ({"v": 2}, "schema version 2"),
+    ({"v": 3}, "schema version 3"),
     ({"kind": "zz"}, "unknown kind 'zz'"),
     ({"seq": -1}, "negative seq"),
     ({"t": float("nan")}, "t must be finite"),
@@ -136,3 +136,24 @@ def test_mailbox_rejects_and_counts_by_reason():
     assert box.received == 1 and box.take(k, 0) == ok
     assert box.rejected == {"replayed sequence number": 1, "sender not allowed on key": 1,
                             "undecodable": 2, "missing field": 1, "finite number": 1}
+
+
+def test_grid_carries_per_area_values_that_round_trip_and_are_checked():
+    from wire.protocol import grid_area_values
+
+    val = {"load_p": 0.8, "res_p": 0.16, "energy_residual": 1e-9,
+           **grid_area_values({"1": 0.08, "2": -0.08}, {"1": 0.9999, "2": 1.0001})}
+    msg = Message("grid", "plant", 4, 4, 0.08, 0.2, val)
+    data = encode(msg)
+    assert decode(data) == msg and encode(decode(data)) == data
+    assert list(msgpack.unpackb(data)["val"])[3:] == ["freq:1", "freq:2", "tie_export:1",
+                                                     "tie_export:2"]  # canonical order
+    base = {"v": 2, "kind": "grid", "from": "plant", "seq": 0, "tick": 0, "t": 0.0, "ttl": 0.2}
+    for bad, rule in [({"omega:1": 1.0}, "unknown value 'omega:1'"),
+                      ({"tie_export:a/b": 0.1}, "unknown value 'tie_export:a/b'"),
+                      ({"freq:1": 7.0}, "value 'freq:1' out of physical bounds")]:
+        with pytest.raises(MessageError, match=rule):
+            decode(msgpack.packb({**base, "val": {**val, **bad}}))
+    # schema 1 (recordings made before the per-area values) still reads
+    old = {**base, "v": 1, "val": {"load_p": 0.8, "res_p": 0.16, "energy_residual": 0.0}}
+    assert decode(msgpack.packb(old)).val["load_p"] == 0.8

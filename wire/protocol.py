@@ -2,14 +2,16 @@
 
 Every message is a msgpack map (the envelope) with these fields:
 
-    v      schema version (int, SCHEMA_VERSION)
+    v      schema version (int, SCHEMA_VERSION; decode also reads READABLE_VERSIONS)
     kind   message kind (str, a key of KINDS)
     from   sender process name (str, e.g. "gen/G1")
     seq    sender's sequence number on this key (int >= 0, +1 per message)
     tick   base tick the message belongs to (int >= 0)
     t      simulated time of that tick (float, s)
     ttl    validity horizon (float, s of simulated time): stale after t + ttl
-    val    the kind's values (map str -> float), exactly the fields of KINDS[kind]
+    val    the kind's values (map str -> float), exactly the fields of KINDS[kind], plus
+           per-member ones where the kind has them: eos counts ("n:<key>", "r:<reason>",
+           "first"), grid's per-area tie-line values ("tie_export:<area>", "freq:<area>")
 
 Keys: ``eagc/<run-id>/<layer>/<id>/<kind>`` (one extra chunk names the receiver of a
 command), so concurrent runs with different run-ids never mix.
@@ -26,7 +28,8 @@ from typing import Any
 
 import msgpack
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: grid carries every area's tie-line values; tie only at area ticks
+READABLE_VERSIONS = (1, 2)  # decode reads these (recordings made before the change)
 ROOT = "eagc"
 
 
@@ -55,7 +58,8 @@ KINDS: dict[str, Kind] = {
     "meas": Kind("plant", {"omega": "pu speed", "p_e": "pu on S_b", "p_m": "pu", "valve": "pu"},
                  "a generator's local measurements, plant -> its generator agent"),
     "tie": Kind("plant", {"tie_export": "pu net export on tie lines", "freq": "pu COI speed"},
-                "an area's tie-line and frequency measurements, plant -> area agent"),
+                "an area's tie-line and frequency measurements, plant -> area agent, at the "
+                "ticks the area agents act (area ticks; AGC ticks too under AGC)"),
     "zc": Kind("gen", {"z_c": "pu*s", "v_applied": "pu"},
                "component interaction variable, generator agent -> its area (eq. 7)"),
     "u": Kind("gen", {"u": "pu speed"}, "governor input u_AGC, generator agent -> plant"),
@@ -68,8 +72,9 @@ KINDS: dict[str, Kind] = {
                "system command for one area, coordinator -> area agent (eqs. 9, 13)"),
     "grid": Kind("plant", {"load_p": "pu total load", "res_p": "pu total RES",
                            "energy_residual": "pu"},
-                 "whole-plant monitoring values, plant -> recorder; the plant answers a "
-                 "query on its key with the newest (the launcher's progress)"),
+                 "whole-plant monitoring values every tick, plant -> recorder, with every "
+                 "area's `tie_export:<area>` (pu) and `freq:<area>` (pu); the plant answers "
+                 "a query on its key with the newest (the launcher's progress)"),
     "fate": Kind("fate", {"sent_tick": "tick the message was sent for", "seq": "its sequence",
                           "dropped": "1 if dropped", "delay_s": "added delay, s",
                           "copies": "2 if duplicated"},
@@ -134,11 +139,29 @@ def _is_eos_count(field: str) -> bool:
     return field[:2] in ("n:", "r:") or field == "first"
 
 
+GRID_AREA_FIELDS = ("tie_export", "freq")  # grid's per-area values: "<name>:<area id>"
+
+
+def _is_grid_area_value(field: str) -> bool:
+    """A grid value of one area: "tie_export:<area>" or "freq:<area>"."""
+    name, sep, area = field.partition(":")
+    return bool(sep) and name in GRID_AREA_FIELDS and _ID.match(area) is not None
+
+
+_MEMBER_FIELD = {"eos": _is_eos_count, "grid": _is_grid_area_value}  # kinds with such values
+
+
+def grid_area_values(tie_export: dict[str, float], freq: dict[str, float]) -> dict[str, float]:
+    """The per-area values of a grid message, from {area id: value} of each quantity."""
+    return {**{f"tie_export:{a}": v for a, v in tie_export.items()},
+            **{f"freq:{a}": v for a, v in freq.items()}}
+
+
 def encode(msg: Message) -> bytes:
     """msgpack bytes of a message (fields in a fixed order, floats as float64)."""
     fields = list(KINDS[msg.kind].fields)
-    if msg.kind == "eos":
-        fields += sorted(f for f in msg.val if _is_eos_count(f))
+    if (member := _MEMBER_FIELD.get(msg.kind)) is not None:
+        fields += sorted(f for f in msg.val if member(f))
     return msgpack.packb({
         "v": SCHEMA_VERSION, "kind": msg.kind, "from": msg.sender, "seq": int(msg.seq),
         "tick": int(msg.tick), "t": float(msg.t), "ttl": float(msg.ttl),
@@ -193,9 +216,9 @@ def decode(data: bytes) -> Message:
         raise MessageError(f"undecodable: {type(exc).__name__}", "undecodable") from None
     _check_envelope(obj)
     kind, t, ttl = obj["kind"], obj["t"], obj["ttl"]
-    if obj["v"] != SCHEMA_VERSION:
-        raise MessageError(f"schema version {obj['v']} (expected {SCHEMA_VERSION})",
-                           "schema version")
+    if obj["v"] not in READABLE_VERSIONS:
+        raise MessageError(f"schema version {obj['v']} (this build reads "
+                           f"{', '.join(map(str, READABLE_VERSIONS))})", "schema version")
     spec = KINDS.get(kind)
     if spec is None:
         raise MessageError(f"unknown kind {kind!r}", "unknown kind")
@@ -213,6 +236,9 @@ def decode(data: bytes) -> Message:
             raise MessageError("eos: values are 'messages', 'first', 'n:<key>' and "
                                "'r:<reason>' counts", "eos: values")
         fields = {**fields, **{f: "count" for f in sorted(extra)}}
+    elif kind == "grid" and len(val) > len(fields):  # and every area's tie-line values
+        fields = {**fields, **{f: "per area" for f in sorted(val)
+                               if isinstance(f, str) and _is_grid_area_value(f)}}
     if val.keys() != fields.keys():
         missing = sorted(set(fields) - set(val))
         if missing:
@@ -224,7 +250,7 @@ def decode(data: bytes) -> Message:
         x = val[f]
         if isinstance(x, bool) or not isinstance(x, _NUMBER) or not math.isfinite(x):
             raise MessageError(f"{kind}: value '{f}' must be a finite number", "finite number")
-        lo, hi = BOUNDS.get(f, _UNBOUNDED)
+        lo, hi = BOUNDS.get(f.partition(":")[0] if ":" in f else f, _UNBOUNDED)
         if not lo <= x <= hi:
             raise MessageError(f"{kind}: value '{f}' out of physical bounds",
                                "out of physical bounds")
@@ -245,6 +271,12 @@ def decode_or_none(data: bytes | Message | None) -> Message | None:
         return None
 
 
+_MEMBER_PATTERNS = {
+    "eos": {"^(n|r):": {"type": "number"}, "^first$": {"type": "number"}},
+    "grid": {f"^({'|'.join(GRID_AREA_FIELDS)}):[A-Za-z0-9_.-]+$": {"type": "number"}},
+}
+
+
 def json_schema(kind: str) -> dict[str, Any]:
     """JSON Schema of one message kind (for MCAP schema records and docs/protocol.md)."""
     spec = KINDS[kind]
@@ -253,13 +285,14 @@ def json_schema(kind: str) -> dict[str, Any]:
         "title": f"eagc.{kind}", "description": spec.info, "type": "object",
         "required": list(_ENVELOPE), "additionalProperties": False,
         "properties": {
-            "v": {"const": SCHEMA_VERSION}, "kind": {"const": kind}, "from": {"type": "string"},
+            "v": {"enum": list(READABLE_VERSIONS)}, "kind": {"const": kind}, "from": {"type": "string"},
             "seq": {"type": "integer", "minimum": 0}, "tick": {"type": "integer", "minimum": 0},
             "t": {"type": "number", "minimum": 0}, "ttl": {"type": "number", "exclusiveMinimum": 0},
             "val": {"type": "object", "additionalProperties": False, "required": list(spec.fields),
                     "properties": {f: {"type": "number", "description": u}
                                    for f, u in spec.fields.items()},
-                    **({"patternProperties": {"^n:": {"type": "number"}}} if kind == "eos" else {})},
+                    **({"patternProperties": _MEMBER_PATTERNS[kind]}
+                       if kind in _MEMBER_PATTERNS else {})},
         },
     }
 
