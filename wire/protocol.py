@@ -24,7 +24,7 @@ import functools
 import math
 import re
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import msgpack
 
@@ -123,8 +123,10 @@ def run_prefix(run_id: str) -> str:
     return f"{ROOT}/{check_id('run id', run_id)}/**"
 
 
-@dataclass(frozen=True)
-class Message:
+class Message(NamedTuple):
+    """One decoded message: the envelope fields and the kind's values (immutable; a tuple,
+    so the decoder, which builds one per received sample, builds it cheaply)."""
+
     kind: str
     sender: str
     seq: int
@@ -205,6 +207,22 @@ def _check_envelope(obj: Any) -> None:
             raise MessageError(f"field '{name}' must be {typ.__name__}", "must be")
 
 
+def _envelope_ok(obj: Any) -> bool:
+    """The common case in one expression: a map of exactly the envelope fields, each of its
+    type (msgpack yields exact int, float, str and dict; ``type(True)`` is not int)."""
+    return (type(obj) is dict and obj.keys() == _ENVELOPE_KEYS
+            and type(obj["v"]) is int and type(obj["kind"]) is str
+            and type(obj["from"]) is str and type(obj["seq"]) is int
+            and type(obj["tick"]) is int and type(obj["t"]) in _REAL
+            and type(obj["ttl"]) in _REAL and type(obj["val"]) is dict)
+
+
+def _value_checks(fields) -> tuple[tuple[str, float, float], ...]:
+    """(field, lower, upper bound) of each value; a per-member field ("tie_export:1",
+    "n:<key>") has the bounds of its name before the colon."""
+    return tuple((f, *BOUNDS.get(f.partition(":")[0], _UNBOUNDED)) for f in fields)
+
+
 def decode(data: bytes) -> Message:
     """Parse and validate a payload; raises MessageError naming the first rule broken.
 
@@ -214,7 +232,8 @@ def decode(data: bytes) -> Message:
         obj = msgpack.unpackb(data, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types on garbage
         raise MessageError(f"undecodable: {type(exc).__name__}", "undecodable") from None
-    _check_envelope(obj)
+    if not _envelope_ok(obj):
+        _check_envelope(obj)  # raises, naming the rule
     kind, t, ttl = obj["kind"], obj["t"], obj["ttl"]
     if obj["v"] not in READABLE_VERSIONS:
         raise MessageError(f"schema version {obj['v']} (this build reads "
@@ -228,6 +247,7 @@ def decode(data: bytes) -> Message:
         raise MessageError("t must be finite >= 0 and ttl finite > 0", "t must be")
     val = obj["val"]
     fields = spec.fields
+    checks = _VALUE_CHECKS[kind]
     if kind == "eos":  # the total, "n:<key>" sent and "r:<reason>" rejected counts,
         extra = set(val) - set(fields)  # and "first" seq of a restarted process's life
         bad = [f for f in extra
@@ -236,9 +256,11 @@ def decode(data: bytes) -> Message:
             raise MessageError("eos: values are 'messages', 'first', 'n:<key>' and "
                                "'r:<reason>' counts", "eos: values")
         fields = {**fields, **{f: "count" for f in sorted(extra)}}
+        checks = _value_checks(fields)
     elif kind == "grid" and len(val) > len(fields):  # and every area's tie-line values
         fields = {**fields, **{f: "per area" for f in sorted(val)
                                if isinstance(f, str) and _is_grid_area_value(f)}}
+        checks = _value_checks(fields)
     if val.keys() != fields.keys():
         missing = sorted(set(fields) - set(val))
         if missing:
@@ -246,11 +268,13 @@ def decode(data: bytes) -> Message:
         unknown = sorted(set(val) - set(fields))[0]
         raise MessageError(f"{kind}: unknown value '{unknown}'", "unknown value")
     out: dict[str, float] = {}
-    for f in fields:
+    for f, lo, hi in checks:
         x = val[f]
+        if type(x) is float and lo <= x <= hi and math.isfinite(x):
+            out[f] = x  # the common case: a finite float64 within its bounds
+            continue
         if isinstance(x, bool) or not isinstance(x, _NUMBER) or not math.isfinite(x):
             raise MessageError(f"{kind}: value '{f}' must be a finite number", "finite number")
-        lo, hi = BOUNDS.get(f.partition(":")[0] if ":" in f else f, _UNBOUNDED)
         if not lo <= x <= hi:
             raise MessageError(f"{kind}: value '{f}' out of physical bounds",
                                "out of physical bounds")
@@ -259,6 +283,8 @@ def decode(data: bytes) -> Message:
 
 
 _UNBOUNDED = (-math.inf, math.inf)
+_REAL = (float, int)
+_VALUE_CHECKS = {kind: _value_checks(spec.fields) for kind, spec in KINDS.items()}
 
 
 def decode_or_none(data: bytes | Message | None) -> Message | None:
