@@ -137,8 +137,6 @@ def _start_ignoring_sigint(p: mp.process.BaseProcess) -> None:
 
 
 def _import_for_summary() -> None:
-    import scipy.signal  # noqa: F401
-
     import recordings.report  # noqa: F401
 
 

@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from eagc.bandpass import butter_bandpass_sos, sosfiltfilt
+
 OSC_BAND_HZ = (0.5, 5.0)
 OSC_TAIL_FRACTION = 0.2
 FINAL_WINDOW_S = 2.0  # "final" values are means over the last 2 s (one AGC cycle)
@@ -28,16 +30,14 @@ def band_rms(x: np.ndarray, dt: float, band: tuple[float, float] = OSC_BAND_HZ,
              tail: float = OSC_TAIL_FRACTION) -> np.ndarray:
     """RMS of x (samples along axis 0) band-passed to ``band`` Hz, over the last ``tail`` of the run.
 
-    Zero-phase 4th-order Butterworth (sosfiltfilt) applied to the whole record, then
-    the RMS of the last fraction.
+    Zero-phase 4th-order Butterworth (sosfiltfilt, eagc.bandpass) applied to the whole
+    record, then the RMS of the last fraction.
     """
     x = np.asarray(x, float)
     nyq = 0.5 / dt
     hi = min(band[1], 0.95 * nyq)
-    from scipy.signal import butter, sosfiltfilt  # here: importing scipy.signal takes 0.5 s
-
-    sos = butter(4, [band[0] / nyq, hi / nyq], btype="bandpass", output="sos")
-    y = sosfiltfilt(sos, x - x.mean(axis=0), axis=0)
+    sos = butter_bandpass_sos(4, band[0] / nyq, hi / nyq)
+    y = sosfiltfilt(sos, x - x.mean(axis=0))
     start = round((1 - tail) * len(y))
     return np.sqrt(np.mean(y[start:] ** 2, axis=0))
 

@@ -129,3 +129,26 @@ def test_component_layer_adds_damping_to_electromechanical_modes():
     assert 2.0 <= lo and hi <= 5.0  # lightly damped modes in the 2-5 Hz range
     assert z_p < 0.01  # lightly damped under primary control
     assert z_e > 5 * z_p
+
+
+def test_numpy_bandpass_equals_scipy_butterworth_filtfilt():
+    """eagc.bandpass (what osc_rms_mhz uses) against scipy.signal's butter + sosfiltfilt."""
+    from scipy.signal import butter, sosfilt, sosfiltfilt
+
+    from eagc.bandpass import butter_bandpass_sos
+    from eagc.bandpass import sosfiltfilt as ours
+
+    rng = np.random.default_rng(3)
+    drift = np.cumsum(rng.normal(size=(2000, 3)), axis=0) * 1e-3
+    for low, high in [(0.02, 0.2), (0.1, 0.5), (0.3, 0.95)]:
+        x = drift + np.sin(0.5 * (low + high) * np.pi * np.arange(2000))[:, None]  # mid-band
+        ref = butter(4, [low, high], btype="bandpass", output="sos")
+        sos = butter_bandpass_sos(4, low, high)
+        imp = np.zeros(400)
+        imp[0] = 1.0
+        assert np.max(np.abs(sosfilt(sos, imp) - sosfilt(ref, imp))) < 1e-12  # same filter
+        y, y_ref = ours(sos, x), sosfiltfilt(ref, x, axis=0)
+        assert np.max(np.abs(y - y_ref)) < 1e-10 * np.max(np.abs(y_ref))
+        assert np.max(np.abs(y_ref)) > 0.1  # the band really passes something
+    with pytest.raises(ValueError, match="band edges"):
+        butter_bandpass_sos(4, 0.5, 0.2)
