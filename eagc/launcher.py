@@ -99,6 +99,11 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
             status = _monitor(children, lq, lambda: _plant_tick(node, conf), eq, case,
                               duration, conf, quiet,
                               lambda name, k: start(name, *_restart_target(conf, name, k)))
+            if status == 0:  # while the processes close their sessions
+                from recordings.report import load_run, run_summary
+
+                summary = run_summary(load_run(mcap_path, case))
+                status = _await_exits(children, set(FaultPlan.for_case(case).ticks))
     except KeyboardInterrupt:
         status = 130
         print("eagc run: interrupted, stopping every process", file=sys.stderr, flush=True)
@@ -107,9 +112,6 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
         if router is not None:
             router.close()
     if status == 0:
-        from recordings.report import load_run, run_summary
-
-        summary = run_summary(load_run(mcap_path, case))
         summary["wall_s"] = round(time.monotonic() - t_start, 3)
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         if not quiet:
@@ -215,7 +217,9 @@ def _monitor(children: dict[str, Child], lq: queue.Queue, plant_tick, eq: queue.
                 print(f"eagc run: process {c.name} died (exit code {code})", file=sys.stderr,
                       flush=True)
                 return 1
-        if len(ended) == len(children) and not pending:
+        # done when all have ended, or (sooner) when the recorder has closed its complete
+        # file: the others are then only closing their sessions (checked in _await_exits)
+        if not pending and (len(ended) == len(children) or "recorder" in finished):
             if not quiet:
                 print(f"{label}: {duration:6.1f}/{duration:.1f} s (100 %)", file=sys.stderr)
             return 0
@@ -225,6 +229,25 @@ def _monitor(children: dict[str, Child], lq: queue.Queue, plant_tick, eq: queue.
                   file=sys.stderr, flush=True)
         running = [c.proc.sentinel for c in children.values() if c.name not in ended]
         wait_for_exits(running, timeout=0.02 if timing else 0.05)
+
+
+def _await_exits(children: dict[str, Child], faulted: set[str], grace_s: float = 10.0) -> int:
+    """After a complete run: wait for every process to exit; 1 (and the reason on stderr)
+    if one ends with an error meanwhile. A process in ``faulted`` may have ended by its
+    scheduled SIGKILL."""
+    deadline = time.monotonic() + grace_s
+    for c in children.values():
+        c.proc.join(max(0.0, deadline - time.monotonic()))
+        code = c.proc.exitcode
+        if code is None:
+            print(f"eagc run: process {c.name} did not exit within {grace_s:g} s of the "
+                  "end", file=sys.stderr, flush=True)
+            return 1
+        if code != 0 and not (code == -signal.SIGKILL and c.name in faulted):
+            print(f"eagc run: process {c.name} died (exit code {code})", file=sys.stderr,
+                  flush=True)
+            return 1
+    return 0
 
 
 def _drain(q: queue.Queue, fn) -> None:

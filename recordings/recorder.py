@@ -105,6 +105,17 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
     received_from: Counter[str] = Counter()
     announced: dict[str, int] = {}
     rejected: Counter[str] = Counter()
+    finished: list[bool] = []
+
+    def finish() -> None:
+        """Write the counts and close the file (once)."""
+        if not finished:
+            finished.append(True)
+            sink.metadata("counts", {
+                "received": json.dumps(dict(received_from)),
+                "announced": json.dumps(announced), "rejected": json.dumps(dict(rejected))})
+            sink.close()
+
     try:
         with Node(conf.endpoint, conf.run_id, "recorder", auth_key=conf.auth_key) as node:
             q = node.subscribe(f"eagc/{conf.run_id}/**")
@@ -134,7 +145,8 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
                             received_from[sender] += 1
                     sink.write(item.key, item.payload, item.recv_ns, item.sent_ns, seq)
                 done = all(n in announced and received_from[n] >= announced[n] for n in names)
-                if done:
+                if done:  # the file is complete and closed before the recorder says so
+                    finish()
                     node.put(Keys(conf.run_id).eos("recorder"), Message(
                         "eos", "recorder", 0, 0, 0.0, 1.0, {"messages": 0.0}))
                     break
@@ -145,8 +157,5 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
     except KeyboardInterrupt:
         pass
     finally:
-        sink.metadata("counts", {
-            "received": json.dumps(dict(received_from)), "announced": json.dumps(announced),
-            "rejected": json.dumps(dict(rejected))})
-        sink.close()
+        finish()
     return 0

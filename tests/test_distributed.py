@@ -208,3 +208,29 @@ def test_ctrl_c_to_the_process_group_prints_no_traceback(tmp_path, when):
     text = "\n".join(line for _, line in out.lines)
     assert "Traceback" not in text and "KeyboardInterrupt" not in text, text
     assert not (tmp_path / "summary.json").exists()
+
+
+def test_after_the_recording_is_complete_a_late_nonzero_exit_still_fails_the_run(capsys):
+    """The launcher summarises once the recorder's file is closed and then waits for every
+    process: one that exits non-zero meanwhile fails the run; a scheduled fault's SIGKILL
+    does not."""
+    import multiprocessing as mp
+
+    from eagc.launcher import Child, _await_exits
+
+    ctx = mp.get_context("spawn")
+
+    def started(code: int) -> mp.process.BaseProcess:
+        p = ctx.Process(target=os._exit, args=(code,))
+        p.start()
+        return p
+
+    ok = {"gen/G1": Child("gen/G1", started(0)), "plant": Child("plant", started(0))}
+    assert _await_exits(ok, set()) == 0
+    bad = {"gen/G1": Child("gen/G1", started(0)), "area/1": Child("area/1", started(3))}
+    assert _await_exits(bad, set()) == 1
+    assert "process area/1 died (exit code 3)" in capsys.readouterr().err
+    killed = ctx.Process(target=time.sleep, args=(30,))
+    killed.start()
+    os.kill(killed.pid, signal.SIGKILL)
+    assert _await_exits({"gen/G2": Child("gen/G2", killed)}, {"gen/G2"}) == 0
