@@ -42,7 +42,7 @@ def initial_component_state(n: int) -> ComponentState:
 
 def governor_input(prm: ComponentParams, v_total: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """u_AGC = (r/K_t) v saturated at +-u_max; also returns the power actually commanded."""
-    u = np.clip(prm.r / prm.K_t * v_total, -prm.u_max, prm.u_max)
+    u = np.minimum(np.maximum(prm.r / prm.K_t * v_total, -prm.u_max), prm.u_max)
     return u, prm.K_t / prm.r * u
 
 

@@ -56,8 +56,9 @@ class GenLogic:
         self.area_id = str(case.areas.ids[case.gens.area[i]])
         self.meas_key = keys.meas(gen_id)
         self.cmd_key = keys.cmd(self.area_id, gen_id)
+        self.u_key, self.zc_key = keys.u(gen_id), keys.zc(gen_id)
         # a restarted agent re-synchronises from its last z_c, which its area holds
-        self.resync_key, self.resync_from = keys.zc(gen_id), f"area/{self.area_id}"
+        self.resync_key, self.resync_from = self.zc_key, f"area/{self.area_id}"
         self.state = initial_component_state(1)
         self.v_up = 0.0
         self.cmd: Message | None = None  # last usable area command
@@ -100,9 +101,9 @@ class GenLogic:
             # nobody acts on z_c while the area is gone: hold it (no wind-up to release
             # on the area's return); its last value is what the area knows
             self.state = dataclasses.replace(self.state, z_c=before.z_c)
-        out = [Out(self.keys.u(self.gen_id), "u", k, k * tick, per.ttl(1), {"u": u[0]})]
+        out = [Out(self.u_key, "u", k, k * tick, per.ttl(1), {"u": u[0]})]
         if per.is_area_tick(k):  # the area reads z_c at its own period only
-            out.append(Out(self.keys.zc(self.gen_id), "zc", k, k * tick, per.ttl(per.area),
+            out.append(Out(self.zc_key, "zc", k, k * tick, per.ttl(per.area),
                            {"z_c": self.state.z_c[0], "v_applied": self.state.v_applied[0]}))
         return out
 

@@ -37,10 +37,14 @@ def energy_balance(p: Plant, x: np.ndarray, dx: np.ndarray) -> EnergyBalance:
     dil = (dx[lay.il_d] + 1j * dx[lay.il_q]) * p.line_on
     v = x[lay.v_d] + 1j * x[lay.v_q]
     dv = dx[lay.v_d] + 1j * dx[lay.v_q]
-    losses = (np.sum(p.r_a * np.abs(ig) ** 2) + np.sum(ln.r * np.abs(il) ** 2)
-              + np.sum(p.bus_g * np.abs(v) ** 2))
-    stored = (np.sum(p.x_d / w0 * (np.conj(ig) * dig).real)
-              + np.sum(ln.x / w0 * (np.conj(il) * dil).real)
-              + np.sum(p.bus_b / w0 * (np.conj(v) * dv).real))
-    return EnergyBalance(float(np.sum(electrical_power(p, x))), float(np.sum(res_powers(p, x))),
-                         float(np.sum(load_powers(p, x))), float(losses), float(stored))
+
+    def sq(z: np.ndarray) -> np.ndarray:  # |z|^2
+        return z.real * z.real + z.imag * z.imag
+
+    def rate(z: np.ndarray, dz: np.ndarray) -> np.ndarray:  # Re(conj(z) dz) = d/dt |z|^2 / 2
+        return z.real * dz.real + z.imag * dz.imag
+
+    losses = p.r_a @ sq(ig) + ln.r @ sq(il) + p.bus_g @ sq(v)
+    stored = (p.x_d @ rate(ig, dig) + ln.x @ rate(il, dil) + p.bus_b @ rate(v, dv)) / w0
+    return EnergyBalance(float(electrical_power(p, x).sum()), float(res_powers(p, x).sum()),
+                         float(load_powers(p, x).sum()), float(losses), float(stored))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from plant_sim.energy import energy_balance
-from plant_sim.measure import area_measurements, generator_measurements, load_powers, res_powers
+from plant_sim.measure import area_measurements, generator_measurements
 from plant_sim.simulator import PlantSimulator
 from topology.case import Case
 from topology.periods import periods_of
@@ -66,9 +66,7 @@ class PlantLogic:
         eb = energy_balance(sim.plant, x, sim.derivative(self.u))
         am = area_measurements(sim.plant, x)
         return [Out(self.keys.grid(), "grid", k, k * self.tick, self.ttl, {
-            "load_p": float(np.sum(load_powers(sim.plant, x))),
-            "res_p": float(np.sum(res_powers(sim.plant, x))),
-            "energy_residual": eb.residual,
+            "load_p": eb.loads, "res_p": eb.res, "energy_residual": eb.residual,
             **grid_area_values(dict(zip(self.areas, am.tie_export, strict=True)),
                                dict(zip(self.areas, am.freq, strict=True)))})]
 

@@ -185,10 +185,14 @@ class LockstepDriver(_CallbackDriver):
         self.logic, self.outbox, self.n_ticks = logic, outbox, n_ticks
         self.inbox, self.plan, self.start = inbox, plan or NO_FAULTS, start
         self.receiver = outbox.node.process
+        self.inputs = logic.inputs()
         self.kill = self.plan.kill_tick(self.receiver)
         self.k = start
         self.missing: list[tuple[str, int]] = []
         self.progress = time.monotonic()
+
+    def _fate_key(self, key: str) -> str:
+        return self.outbox.keys.fate(self.receiver, key)
 
     def _advance(self) -> bool:
         logic, box = self.logic, self.box
@@ -204,8 +208,7 @@ class LockstepDriver(_CallbackDriver):
                     self.missing = need
                     return False
                 box.now = k * logic.per.tick
-                msgs, fates = receive(self.inbox, physical, logic.inputs(), k,
-                                      lambda key: self.outbox.keys.fate(self.receiver, key))
+                msgs, fates = receive(self.inbox, physical, self.inputs, k, self._fate_key)
                 for out in (*fates, *logic.step(k, msgs)):
                     self.outbox.send(out)
             self.k += 1
