@@ -85,7 +85,6 @@ def yield_cpu_to_control() -> None:
 
 def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
          drain_timeout_s: float = 10.0) -> int:
-    yield_cpu_to_control()
     case = load_case(conf.case, conf.scenario)
     names = expected or process_names([str(g) for g in case.gens.ids],
                                       [str(a) for a in case.areas.ids])
@@ -116,6 +115,7 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
                 "announced": json.dumps(announced), "rejected": json.dumps(dict(rejected))})
             sink.close()
 
+    yield_cpu_to_control()  # after the set-up (the run waits for it), before the session
     try:
         with Node(conf.endpoint, conf.run_id, "recorder", auth_key=conf.auth_key) as node:
             q = node.subscribe(f"eagc/{conf.run_id}/**")
