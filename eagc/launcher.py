@@ -100,9 +100,10 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
                               duration, conf, quiet,
                               lambda name, k: start(name, *_restart_target(conf, name, k)))
             if status == 0:  # while the processes close their sessions
-                from recordings.report import load_run, run_summary
+                from recordings.report import load_run, recorded_summary, run_summary
 
-                summary = run_summary(load_run(mcap_path, case))
+                summary = (recorded_summary(mcap_path)  # the recorder's, from every message
+                           or run_summary(load_run(mcap_path, case)))
                 status = _await_exits(children, set(FaultPlan.for_case(case).ticks))
     except KeyboardInterrupt:
         status = 130

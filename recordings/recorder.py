@@ -14,6 +14,8 @@ import json
 import os
 import queue
 import subprocess
+import sys
+import threading
 import time
 from collections import Counter
 from pathlib import Path
@@ -22,7 +24,7 @@ from recordings.mcapio import McapSink
 from topology import load_case
 from topology.load import resolve_scenario
 from wire.faults import FaultPlan
-from wire.protocol import KINDS, Keys, Message, MessageError, decode, peek
+from wire.protocol import KINDS, Keys, Message, MessageError, decode, decode_or_none, peek
 from wire.runconf import RunConfig, process_names
 from wire.transport import Node
 
@@ -83,6 +85,45 @@ def yield_cpu_to_control() -> None:
             pass
 
 
+def reclaim_cpu() -> None:
+    """Back to normal scheduling for every thread (Linux): once the run is over, it waits
+    for the recorder's file."""
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except (AttributeError, OSError):
+            pass
+
+
+def _summarizer(case, conf: RunConfig):
+    from recordings.report import RunSummarizer
+
+    return RunSummarizer(case, conf.control, float(conf.duration or case.scenario.duration_s))
+
+
+def write_summary(sink: McapSink, summarizer: list, pending: list[tuple[str, bytes]],
+                  wait_s: float = 10.0) -> None:
+    """Metadata ``summary``: the run's summary.json from every message recorded (what
+    ``eagc run`` reports without reading the file back). Left out, with a line on stderr,
+    if it cannot be computed: the recording itself never depends on it."""
+    deadline = time.monotonic() + wait_s
+    while not summarizer and time.monotonic() < deadline:
+        time.sleep(0.01)
+    try:
+        s = summarizer[0]
+        for key, data in pending:
+            s.add(key, decode_or_none(data))
+        pending.clear()
+        sink.metadata("summary", {"json": json.dumps(s.summary())})
+    except Exception as exc:
+        print(f"recorder: no summary in the file ({type(exc).__name__}: {exc})",
+              file=sys.stderr, flush=True)
+
+
 def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
          drain_timeout_s: float = 10.0) -> int:
     case = load_case(conf.case, conf.scenario)
@@ -101,6 +142,7 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
 
     rules, seed = impairment_setup(conf, case.scenario.impairments, case.scenario.impairment_seed)
     describe(sink, case, conf.scenario, {"rules": list(rules)}, seed)
+    pending: list[tuple[str, bytes]] = []  # recorded before the summarizer was ready
     received_from: Counter[str] = Counter()
     announced: dict[str, int] = {}
     rejected: Counter[str] = Counter()
@@ -115,6 +157,9 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
                 "announced": json.dumps(announced), "rejected": json.dumps(dict(rejected))})
             sink.close()
 
+    summarizer: list = []  # built off the critical path (its imports), fed every message
+    threading.Thread(target=lambda: summarizer.append(_summarizer(case, conf)),
+                     daemon=True).start()
     yield_cpu_to_control()  # after the set-up (the run waits for it), before the session
     try:
         with Node(conf.endpoint, conf.run_id, "recorder", auth_key=conf.auth_key) as node:
@@ -144,8 +189,15 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
                         else:
                             received_from[sender] += 1
                     sink.write(item.key, item.payload, item.recv_ns, item.sent_ns, seq)
+                    pending.append((item.key, item.payload))
+                    if summarizer:
+                        for key, data in pending:
+                            summarizer[0].add(key, decode_or_none(data))
+                        pending.clear()
                 done = all(n in announced and received_from[n] >= announced[n] for n in names)
                 if done:  # the file is complete and closed before the recorder says so
+                    reclaim_cpu()
+                    write_summary(sink, summarizer, pending)
                     finish()
                     node.put(Keys(conf.run_id).eos("recorder"), Message(
                         "eos", "recorder", 0, 0, 0.0, 1.0, {"messages": 0.0}))

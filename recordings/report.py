@@ -3,6 +3,8 @@ and the check that every message a sender published is in the file."""
 
 from __future__ import annotations
 
+import json
+from array import array
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -12,7 +14,7 @@ import numpy as np
 
 from eagc.metrics import case_summary
 from recordings.mcapio import Recording, case_from_recording, iter_messages, open_recording
-from recordings.trajectory import trajectories
+from recordings.trajectory import TrajectoryBuilder, trajectories
 from topology.case import Case
 from wire.faults import FaultPlan
 from wire.protocol import Message, decode_or_none, relative_key
@@ -44,58 +46,108 @@ def load_run(path: Path, case: Case | None = None) -> LoadedRun:
 
 
 def message_accounting(messages, faulted: tuple[str, ...] = ()) -> dict[str, Any]:
-    """Per channel: messages recorded against the count its sender announced in its eos.
+    """Per channel: messages recorded against the count its sender announced in its eos
+    (``messages``: (key, payload or decoded message) pairs). See ``MessageAccounting``."""
+    acc = MessageAccounting()
+    for key, data, *_ in messages:
+        acc.add(key, decode_or_none(data))
+    return acc.result(faulted)
+
+
+class MessageAccounting:
+    """The accounting of ``message_accounting``, one message at a time (the recorder feeds
+    it as messages arrive; it keeps one sequence number per message).
 
     A restarted process announces what it sent in its new life (from sequence number
     ``first``); what it sent before it was killed is counted apart (``before_restart``).
     Channels of the processes in ``faulted`` (killed for good by the scenario) have no
     announced count and do not make the accounting incomplete.
     """
-    recorded: Counter[str] = Counter()
-    earlier: Counter[str] = Counter()
-    announced: dict[str, int] = {}
-    first: dict[str, int] = {}
-    rejected: dict[str, dict[str, int]] = {}
-    sender_of: dict[str, str] = {}
-    undecodable = 0
-    decoded = []
-    for key, data, *_ in messages:
-        rel = relative_key(key)
-        msg = decode_or_none(data)
+
+    def __init__(self) -> None:
+        self.announced: dict[str, int] = {}
+        self.first: dict[str, int] = {}
+        self.rejected: dict[str, dict[str, int]] = {}
+        self.sender_of: dict[str, str] = {}
+        self.seqs: dict[str, array] = {}  # per channel, the sequence numbers recorded
+        self.undecodable = 0
+        self._rel: dict[str, str] = {}
+
+    def add(self, key: str, msg: Message | None) -> None:
         if msg is None:
-            undecodable += 1
-            continue
+            self.undecodable += 1
+            return
+        rel = self._rel.get(key)
+        if rel is None:
+            rel = self._rel[key] = relative_key(key)
         if msg.kind == "eos":
-            first[msg.sender] = int(msg.val.get("first", 0))
+            self.first[msg.sender] = int(msg.val.get("first", 0))
             for f, n in msg.val.items():
                 if f.startswith("n:"):
-                    announced[f[2:]] = int(n)
+                    self.announced[f[2:]] = int(n)
                 elif f.startswith("r:"):
-                    rejected.setdefault(msg.sender, {})[f[2:]] = int(n)
-        else:
-            decoded.append((rel, msg))
-            sender_of[rel] = msg.sender
-    for rel, msg in decoded:
-        if msg.seq < first.get(msg.sender, 0):
-            earlier[rel] += 1
-        else:
-            recorded[rel] += 1
-    channels = sorted(set(recorded) | set(announced) | set(earlier))
-    # a sender whose eos does not list a channel sent nothing on it (in its last life)
-    per = {c: {"recorded": recorded.get(c, 0),
-               "sent": announced.get(c, 0 if sender_of.get(c) in first else None)}
-           for c in channels}
-    for c, n in earlier.items():
-        per[c]["before_restart"] = n
-    lost = sum(max(0, (v["sent"] or 0) - v["recorded"]) for v in per.values())
-    complete = all(v["sent"] is not None and v["sent"] == v["recorded"]
-                   for c, v in per.items() if sender_of.get(c) not in faulted)
-    out = {"recorded": sum(recorded.values()) + sum(earlier.values()),
-           "sent": sum(announced.values()), "lost": lost, "undecodable": undecodable,
-           "complete": complete, "by_channel": per, "rejected_by_receivers": rejected}
-    if faulted:
-        out["killed_by_fault"] = list(faulted)
-    return out
+                    self.rejected.setdefault(msg.sender, {})[f[2:]] = int(n)
+            return
+        self.sender_of[rel] = msg.sender
+        seqs = self.seqs.get(rel)
+        if seqs is None:
+            seqs = self.seqs[rel] = array("q")
+        seqs.append(msg.seq)
+
+    def result(self, faulted: tuple[str, ...] = ()) -> dict[str, Any]:
+        recorded: Counter[str] = Counter()
+        earlier: Counter[str] = Counter()
+        for rel, seqs in self.seqs.items():
+            first = self.first.get(self.sender_of[rel], 0)
+            before = sum(1 for q in seqs if q < first) if first else 0
+            if before:
+                earlier[rel] = before
+            if len(seqs) > before:
+                recorded[rel] = len(seqs) - before
+        announced, sender_of = self.announced, self.sender_of
+        channels = sorted(set(recorded) | set(announced) | set(earlier))
+        # a sender whose eos does not list a channel sent nothing on it (in its last life)
+        per = {c: {"recorded": recorded.get(c, 0),
+                   "sent": announced.get(c, 0 if sender_of.get(c) in self.first else None)}
+               for c in channels}
+        for c, n in earlier.items():
+            per[c]["before_restart"] = n
+        lost = sum(max(0, (v["sent"] or 0) - v["recorded"]) for v in per.values())
+        complete = all(v["sent"] is not None and v["sent"] == v["recorded"]
+                       for c, v in per.items() if sender_of.get(c) not in faulted)
+        out = {"recorded": sum(recorded.values()) + sum(earlier.values()),
+               "sent": sum(announced.values()), "lost": lost, "undecodable": self.undecodable,
+               "complete": complete, "by_channel": per, "rejected_by_receivers": self.rejected}
+        if faulted:
+            out["killed_by_fault"] = list(faulted)
+        return out
+
+
+class RunSummarizer:
+    """summary.json of a run built one message at a time, in recorded order: the recorder
+    feeds it as it writes, so the launcher need not read the file back. Equal to
+    ``run_summary(load_run(file))`` for the file those messages went into."""
+
+    def __init__(self, case: Case, control: str, duration_s: float):
+        self.case, self.control, self.duration_s = case, control, duration_s
+        self.traj = TrajectoryBuilder(case)
+        self.accounting = MessageAccounting()
+
+    def add(self, key: str, msg: Message | None) -> None:
+        self.traj.add(key, msg)
+        self.accounting.add(key, msg)
+
+    def summary(self) -> dict[str, Any]:
+        out = case_summary(self.traj.arrays(), self.case, self.control, self.duration_s)
+        out["messages"] = self.accounting.result(
+            tuple(FaultPlan.for_case(self.case).never_back()))
+        return out
+
+
+def recorded_summary(path: Path) -> dict[str, Any] | None:
+    """The summary the recorder wrote into the file (metadata ``summary``), if it did."""
+    text = open_recording(Path(path)).metadata.get("summary", {}).get("json")
+    return json.loads(text) if text else None
 
 
 def run_summary(run: LoadedRun) -> dict[str, Any]:

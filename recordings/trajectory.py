@@ -22,64 +22,97 @@ def trajectories(case: Case, messages: Iterable[tuple[str, bytes | Message | Non
                  ) -> dict[str, np.ndarray]:
     """Per-tick arrays from (key, payload) pairs of one run (payloads may come decoded;
     None stands for one that did not decode)."""
-    gens = [str(g) for g in case.gens.ids]
-    areas = [str(a) for a in case.areas.ids]
-    gi = {g: i for i, g in enumerate(gens)}
-    ai = {a: i for i, a in enumerate(areas)}
-    rows: dict[str, dict[int, Message]] = {}
+    builder = TrajectoryBuilder(case)
     for key, data in messages:
-        msg = decode_or_none(data)
+        builder.add(key, decode_or_none(data))
+    return builder.arrays()
+
+
+# the values each kind contributes, by the key's kind chunk (layer "system" for us)
+_TAKE = {"meas": ("omega", "p_e", "p_m"), "zc": ("z_c",), "u": ("u",),
+         "tie": ("tie_export", "freq"), "zr": ("z_r",), "us": ("z_s",)}
+_PICK = {kind: (lambda val, f=fields: tuple(val[x] for x in f)) if len(fields) > 1
+         else (lambda val, f=fields[0]: (val[f],)) for kind, fields in _TAKE.items()}
+
+
+class TrajectoryBuilder:
+    """The arrays of ``trajectories``, built one message at a time (the recorder feeds it
+    as messages arrive); it keeps only the values the arrays need, per key and tick (the
+    last message of a key and tick wins)."""
+
+    def __init__(self, case: Case):
+        self.case = case
+        self.gens = [str(g) for g in case.gens.ids]
+        self.areas = [str(a) for a in case.areas.ids]
+        self._grid_fields = ("load_p", "res_p", "energy_residual",
+                             *(f"{f}:{a}" for f in ("tie_export", "freq") for a in self.areas))
+        self._rows: dict[str, dict[int, tuple[float, ...]]] = {}
+        self._grid: dict[int, tuple[float, ...]] = {}
+        self._parts: dict[str, tuple[str, str, str]] = {}
+
+    def add(self, key: str, msg: Message | None) -> None:
         if msg is None:
-            continue
-        rows.setdefault(key, {})[msg.tick] = msg
-    grid = rows.get(next((k for k in rows if k.endswith("/plant/grid/grid")), ""), {})
-    n = max(grid) + 1 if grid else 0
-    ng, na = len(gens), len(areas)
-    tick = float(case.control["component_period_s"])
-    out = {name: np.full((n, ng), np.nan) for name in ("omega", "p_e", "p_m", "u", "v_cmd", "z_c")}
-    out.update({name: np.full((n, na), np.nan) for name in ("z_r", "tie_export", "area_freq",
-                                                           "ace")})
-    out["z_s"] = np.full(n, np.nan)
-    for name in ("load_p", "res_p", "energy_residual"):
-        out[name] = np.array([grid[k].val[name] for k in range(n)]) if n else np.zeros(0)
-    for a, j in ai.items():
-        for field, name in (("tie_export", "tie_export"), ("freq", "area_freq")):
-            col = [grid[k].val.get(f"{field}:{a}", np.nan) for k in range(n)]
-            out[name][:, j] = col
-    out["t"] = tick * np.arange(n)
-    zr_at: dict[int, dict[int, float]] = {a: {} for a in range(na)}
-    zc_at: dict[int, dict[int, float]] = {i: {} for i in range(ng)}
-    zs_at: dict[int, float] = {}
-    for key, per_tick in rows.items():
-        parts = key.split("/")
-        layer, ident, kind = parts[2], parts[3], parts[4]
-        for k, m in per_tick.items():
-            if k >= n:
-                continue
-            if kind == "meas" and ident in gi:
-                i = gi[ident]
-                out["omega"][k, i], out["p_e"][k, i], out["p_m"][k, i] = (
-                    m.val["omega"], m.val["p_e"], m.val["p_m"])
-            elif kind == "zc" and ident in gi:
-                zc_at[gi[ident]][k] = m.val["z_c"]
-            elif kind == "u" and ident in gi:
-                out["u"][k, gi[ident]] = m.val["u"]
-            elif kind == "tie" and ident in ai and np.isnan(out["tie_export"][k, ai[ident]]):
-                out["tie_export"][k, ai[ident]] = m.val["tie_export"]
-                out["area_freq"][k, ai[ident]] = m.val["freq"]
-            elif kind == "zr" and ident in ai:
-                zr_at[ai[ident]][k] = m.val["z_r"]
-            elif kind == "us" and layer == "system":
-                zs_at[k] = m.val["z_s"]
-    for a in range(na):
-        out["z_r"][:, a] = _hold(zr_at[a], n)
-    for i in range(ng):
-        out["z_c"][:, i] = _hold(zc_at[i], n)
-    # the power command a generator applied: u = (r/K_t) v, so v = (K_t/r) u
-    out["v_cmd"] = case.gens.K_t / case.gens.r * out["u"]
-    out["z_s"] = _hold(zs_at, n)
-    out["ace"] = ace_metric(out, natural_bias(case)) if n else out["ace"]
-    return out
+            return
+        parts = self._parts.get(key)
+        if parts is None:
+            chunks = key.split("/")
+            parts = self._parts[key] = ((chunks[2], chunks[3], chunks[4]) if len(chunks) > 4
+                                        else ("", "", ""))
+        layer, _, kind = parts
+        if kind == "grid" and layer == "plant":
+            self._grid[msg.tick] = tuple(msg.val.get(f, np.nan) for f in self._grid_fields)
+        elif kind in _TAKE and (kind != "us" or layer == "system"):
+            row = self._rows.get(key)
+            if row is None:
+                row = self._rows[key] = {}
+            row[msg.tick] = _PICK[kind](msg.val)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        case, gens, areas, grid = self.case, self.gens, self.areas, self._grid
+        gi = {g: i for i, g in enumerate(gens)}
+        ai = {a: i for i, a in enumerate(areas)}
+        n = max(grid) + 1 if grid else 0
+        ng, na = len(gens), len(areas)
+        tick = float(case.control["component_period_s"])
+        out = {name: np.full((n, ng), np.nan)
+               for name in ("omega", "p_e", "p_m", "u", "v_cmd", "z_c")}
+        out.update({name: np.full((n, na), np.nan)
+                    for name in ("z_r", "tie_export", "area_freq", "ace")})
+        missing = (np.nan,) * (3 + 2 * na)  # a tick without its grid message
+        g = np.array([grid.get(k, missing) for k in range(n)]) if n else np.zeros((0, 3 + 2 * na))
+        out["load_p"], out["res_p"], out["energy_residual"] = g[:, 0], g[:, 1], g[:, 2]
+        out["tie_export"][:], out["area_freq"][:] = g[:, 3:3 + na], g[:, 3 + na:3 + 2 * na]
+        out["t"] = tick * np.arange(n)
+        zr_at: dict[int, dict[int, float]] = {a: {} for a in range(na)}
+        zc_at: dict[int, dict[int, float]] = {i: {} for i in range(ng)}
+        zs_at: dict[int, float] = {}
+        for key, per_tick in self._rows.items():
+            _, ident, kind = self._parts[key]
+            for k, v in per_tick.items():
+                if k >= n:
+                    continue
+                if kind == "meas" and ident in gi:
+                    i = gi[ident]
+                    out["omega"][k, i], out["p_e"][k, i], out["p_m"][k, i] = v
+                elif kind == "zc" and ident in gi:
+                    zc_at[gi[ident]][k] = v[0]
+                elif kind == "u" and ident in gi:
+                    out["u"][k, gi[ident]] = v[0]
+                elif kind == "tie" and ident in ai and np.isnan(out["tie_export"][k, ai[ident]]):
+                    out["tie_export"][k, ai[ident]], out["area_freq"][k, ai[ident]] = v
+                elif kind == "zr" and ident in ai:
+                    zr_at[ai[ident]][k] = v[0]
+                elif kind == "us":
+                    zs_at[k] = v[0]
+        for a in range(na):
+            out["z_r"][:, a] = _hold(zr_at[a], n)
+        for i in range(ng):
+            out["z_c"][:, i] = _hold(zc_at[i], n)
+        # the power command a generator applied: u = (r/K_t) v, so v = (K_t/r) u
+        out["v_cmd"] = case.gens.K_t / case.gens.r * out["u"]
+        out["z_s"] = _hold(zs_at, n)
+        out["ace"] = ace_metric(out, natural_bias(case)) if n else out["ace"]
+        return out
 
 
 def ace_metric(traj: dict[str, np.ndarray], natural_bias: np.ndarray) -> np.ndarray:

@@ -56,6 +56,15 @@ def test_lockstep_equals_monolithic(tmp_path, control, duration):
     assert np.max(np.abs(dist["z_c"][area_ticks] - mono["z_c"][area_ticks])) <= 1e-9
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert set(summary) >= {"freq_dev_final_hz", "osc_rms_mhz", "ace_final_mw", "z", "gen_share"}
+    # the recorder built it from the messages as it wrote them; reading the file back gives
+    # the same numbers (and the recording carries it)
+    from recordings.report import load_run, recorded_summary, run_summary
+
+    from_file = run_summary(load_run(tmp_path / "run.mcap"))
+    summary.pop("wall_s")
+    assert summary == json.loads(json.dumps(from_file))
+    assert recorded_summary(tmp_path / "run.mcap") == summary
+    assert summary["messages"]["complete"] and summary["messages"]["lost"] == 0
 
 
 def test_two_lockstep_runs_record_identical_bytes(tmp_path):
