@@ -15,7 +15,7 @@ import numpy as np
 from agents.area import AgcParams, AreaParams, area_params
 from agents.component import ComponentParams
 from topology.case import Case
-from topology.periods import Periods, periods_of
+from topology.periods import CONTROL_MODES, Periods, periods_of
 
 __all__ = [
     "CONTROL_MODES",
@@ -27,7 +27,6 @@ __all__ = [
     "periods_of",
 ]
 
-CONTROL_MODES = ("primary", "agc", "eagc")
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,15 @@ from dataclasses import dataclass
 from multiprocessing.connection import wait as wait_for_exits
 from pathlib import Path
 
+from eagc.child import (
+    AREA,
+    COORDINATOR,
+    GEN,
+    PLANT,
+    RECORDER,
+    Prestarted,
+    start_ignoring_sigint,
+)
 from topology import load_case
 from topology.case import Case
 from wire.faults import FaultPlan
@@ -54,9 +63,6 @@ def _targets(conf: RunConfig, case: Case, mcap_path: Path) -> list[tuple[str, tu
     return out
 
 
-# entry points by name: each process imports its own code, the launcher none of it
-PLANT, GEN, AREA = "plant_sim.process:main", "agents.process:gen_main", "agents.process:area_main"
-COORDINATOR, RECORDER = "coordinator.process:main", "recordings.recorder:main"
 
 
 def _restart_target(conf: RunConfig, name: str, resume: int) -> tuple:
@@ -68,8 +74,9 @@ def _restart_target(conf: RunConfig, name: str, resume: int) -> tuple:
 
 
 def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
-           quiet: bool = False) -> int:
-    """Run every process of ``conf``; returns the exit code of the run."""
+           quiet: bool = False, prestarted: Prestarted | None = None) -> int:
+    """Run every process of ``conf``; returns the exit code of the run. ``prestarted``:
+    processes already spawned (eagc.child), which then get their work instead of new ones."""
     case = load_case(conf.case, conf.scenario)
     duration = conf.duration or case.scenario.duration_s
     mcap_path = out_dir / "run.mcap"
@@ -83,8 +90,10 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
             lq = node.watch_liveliness(f"eagc/{conf.run_id}/alive/**")
             eq = node.subscribe(f"eagc/{conf.run_id}/*/*/eos")
             def start(name: str, fn, *args) -> None:
-                p = ctx.Process(target=run_process, args=(name, fn, *args), name=name)
-                _start_ignoring_sigint(p)
+                p = prestarted.give(name, fn, *args) if prestarted else None
+                if p is None:  # not pre-started, or a faulted process's second life
+                    p = ctx.Process(target=run_process, args=(name, fn, *args), name=name)
+                    start_ignoring_sigint(p)
                 children[name] = Child(name, p)
                 if not quiet:
                     print(f"eagc run: started {name} (pid {p.pid})", file=sys.stderr, flush=True)
@@ -123,20 +132,6 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
     elif status != 130:
         print(f"eagc run: failed; the recording so far is in {mcap_path}", file=sys.stderr)
     return status
-
-
-def _start_ignoring_sigint(p: mp.process.BaseProcess) -> None:
-    """Start a child that ignores SIGINT (the disposition survives the exec). A Ctrl-C in a
-    terminal reaches the whole process group; the launcher alone takes it and stops every
-    child with SIGTERM, so none is interrupted in the middle of its imports (a traceback).
-    A SIGINT meanwhile stays pending for the launcher (blocked, not lost)."""
-    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        p.start()
-    finally:
-        signal.signal(signal.SIGINT, handler)
-        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 def _import_for_summary() -> None:

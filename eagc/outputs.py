@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from eagc.errors import UsageError
 from eagc.metrics import case_summary
-from eagc.simulate import SimulationResult
+
+if TYPE_CHECKING:  # the simulator is not needed to prepare a directory
+    from eagc.simulate import SimulationResult
 
 RUN_FILES = ("summary.json", "trajectories.npz", "frequency.png", "run.mcap")
 

@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 from topology.case import Case
 
+CONTROL_MODES = ("primary", "agc", "eagc")  # primary only, conventional AGC, E-AGC
+
 
 @dataclass(frozen=True)
 class Periods:

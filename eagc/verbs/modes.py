@@ -7,9 +7,8 @@ import json
 
 import numpy as np
 
-from agents.params import CONTROL_MODES
-from eagc.modes import ZERO_TOL, modes
 from topology import load_case
+from topology.periods import CONTROL_MODES
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -24,6 +23,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     case = load_case(args.case)
+    from eagc.modes import ZERO_TOL, modes
+
     m = modes(case, args.control)
     ev = m.eigenvalues
     rows = []

@@ -11,7 +11,6 @@ from pathlib import Path
 
 from eagc.errors import UsageError
 from eagc.verbs.run import add_run_arguments, check_run_arguments, config_from_args
-from wire.process import run_process
 
 
 def add_resume_argument(p: argparse.ArgumentParser) -> None:
@@ -43,6 +42,8 @@ def plant(args: argparse.Namespace) -> int:
     from plant_sim.process import main
 
     check_run_arguments(args)
+    from wire.process import run_process
+
     run_process("plant", main, config_from_args(args, solve_operating_point=False), not args.no_recorder)
     return 0
 
@@ -61,6 +62,8 @@ def agent(args: argparse.Namespace) -> int:
     name = f"{args.layer}/{args.id}"
     start = resume_tick(args, name)
     fn = gen_main if args.layer == "gen" else area_main
+    from wire.process import run_process
+
     run_process(name, fn, config_from_args(args, solve_operating_point=False), args.id, start)
     return 0
 
@@ -75,6 +78,8 @@ def coordinator(args: argparse.Namespace) -> int:
 
     check_run_arguments(args)
     start = resume_tick(args, "coordinator")
+    from wire.process import run_process
+
     run_process("coordinator", main, config_from_args(args, solve_operating_point=False), start)
     return 0
 
@@ -88,5 +93,7 @@ def record(args: argparse.Namespace) -> int:
     from recordings.recorder import main
 
     check_run_arguments(args)
+    from wire.process import run_process
+
     run_process("recorder", main, config_from_args(args, solve_operating_point=False), str(args.output))
     return 0

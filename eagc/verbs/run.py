@@ -11,10 +11,9 @@ import argparse
 import math
 from pathlib import Path
 
-from eagc.controllers import CONTROL_MODES
 from eagc.errors import UsageError
-from eagc.launcher import default_config, launch
 from eagc.outputs import prepare_out_dir
+from topology.periods import CONTROL_MODES
 from wire.protocol import check_id
 from wire.runconf import CLOCKS
 
@@ -97,6 +96,8 @@ def check_run_arguments(args: argparse.Namespace) -> None:
 def config_from_args(args: argparse.Namespace, solve_operating_point: bool = True):
     from dataclasses import replace
 
+    from eagc.launcher import default_config
+
     rules, seed = impairment_args(args)
     conf = default_config(args.case, args.control, args.clock, args.speed, args.duration,
                           args.scenario, args.run_id, args.connect, solve_operating_point)
@@ -124,8 +125,21 @@ def auth_key_of(args: argparse.Namespace) -> str | None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from eagc.child import Prestarted
+    from topology import load_case
+    from wire.runconf import process_names
+
     check_run_arguments(args)
-    conf = config_from_args(args)  # validates the case before anything is written
-    name = conf.run_id.rsplit("-", 1)[0]
-    out = prepare_out_dir(args.out or Path("runs") / f"{name}_{args.clock}", args.overwrite)
-    return launch(conf, out, connect=args.connect, quiet=args.quiet)
+    case = load_case(args.case, args.scenario)  # a bad case stops here, before any process
+    # the processes import their code while the power flow is solved and the router opens
+    pre = Prestarted(["recorder", *process_names([str(g) for g in case.gens.ids],
+                                                 [str(a) for a in case.areas.ids])])
+    try:
+        conf = config_from_args(args)  # validates the rest before anything is written
+        name = conf.run_id.rsplit("-", 1)[0]
+        out = prepare_out_dir(args.out or Path("runs") / f"{name}_{args.clock}", args.overwrite)
+        from eagc.launcher import launch
+
+        return launch(conf, out, connect=args.connect, quiet=args.quiet, prestarted=pre)
+    finally:
+        pre.release()

@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from eagc.controllers import CONTROL_MODES
 from eagc.errors import UsageError
 from eagc.outputs import prepare_out_dir
 from eagc.verbs.run import add_impairment_arguments, impairment_args
 from topology import load_case
+from topology.periods import CONTROL_MODES
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -1,0 +1,93 @@
+"""Starting a run's processes: each one is spawned before its work is known, imports its
+code while the launcher prepares the run (power flow, router), then takes its entry point
+and arguments over a pipe. Imports nothing heavy: ``eagc run`` starts the children first.
+"""
+
+from __future__ import annotations
+
+import importlib
+import multiprocessing as mp
+import signal
+from multiprocessing.connection import Connection
+from typing import Any
+
+# entry points by name: each process imports its own code, the launcher none of it
+PLANT, GEN, AREA = "plant_sim.process:main", "agents.process:gen_main", "agents.process:area_main"
+COORDINATOR, RECORDER = "coordinator.process:main", "recordings.recorder:main"
+
+
+def entry_module(process: str) -> str:
+    """The module holding the entry point of a process named like 'gen/G1', 'plant'."""
+    layer = process.partition("/")[0]
+    entry = {"plant": PLANT, "gen": GEN, "area": AREA, "coordinator": COORDINATOR,
+             "recorder": RECORDER}[layer]
+    return entry.partition(":")[0]
+
+
+def start_ignoring_sigint(p: mp.process.BaseProcess) -> None:
+    """Start a child that ignores SIGINT (the disposition survives the exec). A Ctrl-C in a
+    terminal reaches the whole process group; the launcher alone takes it and stops every
+    child with SIGTERM, so none is interrupted in the middle of its imports (a traceback).
+    A SIGINT meanwhile stays pending for the launcher (blocked, not lost)."""
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        p.start()
+    finally:
+        signal.signal(signal.SIGINT, handler)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
+
+def wait_for_work(name: str, module: str, conn: Connection) -> None:
+    """A pre-started process: import ``module``, then run what the launcher sends
+    ((entry point, args) for ``wire.process.run_process``); end quietly on no work."""
+    importlib.import_module(module)
+    from wire.process import run_process
+
+    try:
+        fn, args = conn.recv()
+    except (EOFError, OSError):  # the launcher stopped before the run (bad input, Ctrl-C)
+        return
+    finally:
+        conn.close()
+    run_process(name, fn, *args)
+
+
+class Prestarted:
+    """Processes spawned (``spawn`` start method) before the run is configured, one per
+    name; ``give(name, fn, *args)`` hands one its work, ``release()`` ends the others."""
+
+    def __init__(self, names: list[str]):
+        ctx = mp.get_context("spawn")
+        self.waiting: dict[str, tuple[mp.process.BaseProcess, Connection]] = {}
+        for name in names:
+            recv, send = ctx.Pipe(duplex=False)
+            p = ctx.Process(target=wait_for_work, args=(name, entry_module(name), recv),
+                            name=name)
+            start_ignoring_sigint(p)
+            recv.close()
+            self.waiting[name] = (p, send)
+
+    def give(self, name: str, fn: str, *args: Any) -> mp.process.BaseProcess | None:
+        """The process pre-started for ``name``, now running ``fn(*args)`` (None: none left)."""
+        if name not in self.waiting:
+            return None
+        p, conn = self.waiting.pop(name)
+        try:
+            conn.send((fn, args))
+        finally:
+            conn.close()
+        return p
+
+    def release(self) -> None:
+        """End every process still waiting for work (the run stopped before it started):
+        SIGTERM, which ends it silently wherever it is in its imports."""
+        waiting, self.waiting = self.waiting, {}
+        for p, conn in waiting.values():
+            conn.close()
+            p.terminate()
+        for p, _ in waiting.values():
+            p.join(2.0)
+            if p.is_alive():
+                p.kill()
+                p.join()
