@@ -81,6 +81,14 @@ class Plant:
         return self.A.toarray() if self.n <= DENSE_MAX_STATES else self.A
 
     @cached_property
+    def _rhs_constants(self) -> tuple[RhsConstants, RhsConstants]:
+        return RhsConstants.of(self, False), RhsConstants.of(self, True)
+
+    def rhs_constants(self, columns: bool) -> RhsConstants:
+        """The factors ``rhs`` needs, computed once per plant (vectors or columns)."""
+        return self._rhs_constants[columns]
+
+    @cached_property
     def load_coupling(self) -> np.ndarray | sp.csr_matrix:
         """A_load_v for products, dense like ``linear`` for small plants."""
         return self.A_load_v.toarray() if self.n <= DENSE_MAX_STATES else self.A_load_v
@@ -267,33 +275,57 @@ def rhs(p: Plant, x: np.ndarray, u: np.ndarray, load_scale: np.ndarray,
     res_scale: factor on every renewable's active power, (n_res,) or (n_res, k).
     """
     lay = p.lay
-    col = (lambda a: a) if x.ndim == 1 else (lambda a: a[:, None] if a.ndim == 1 else a)
+    k = p.rhs_constants(x.ndim == 2)
     dx = p.linear @ x
-    dx += col(p.c)
-    dx[lay.valve] += col(u / p.T_g)
+    dx += k.c
+    du = u / p.T_g
+    dx[lay.valve] += du[:, None] if x.ndim == 2 else du
     # loads: voltage coupling times the load factor (eq. 2 with L, R scaled by 1/factor)
-    ls = col(np.asarray(load_scale, float))
+    ls = np.asarray(load_scale, float)
+    if x.ndim == 2 and ls.ndim == 1:
+        ls = ls[:, None]
     coupling = p.load_coupling @ x
     dx[lay.iload_d] += ls * coupling[lay.iload_d]
     dx[lay.iload_q] += ls * coupling[lay.iload_q]
     # generator EMF and electrical power (the nonlinearity P_e = f_1 of eq. 1)
     dl = x[lay.delta]
     cs, sn = np.cos(dl), np.sin(dl)
-    E, Mi, kx = col(p.E), col(1 / p.M), col(p.omega0 / p.x_d)
-    pe = E * (cs * x[lay.ig_d] + sn * x[lay.ig_q])
-    dx[lay.omega] -= pe * Mi
-    dx[lay.ig_d] += kx * E * cs
-    dx[lay.ig_q] += kx * E * sn
+    pe = k.E * (cs * x[lay.ig_d] + sn * x[lay.ig_q])
+    dx[lay.omega] -= pe * k.inv_M
+    dx[lay.ig_d] += k.kx_E * cs
+    dx[lay.ig_q] += k.kx_E * sn
     # renewable current reference conj(S)/conj(v_f)
     if lay.n_res:
-        P = col(p.res_p) * col(np.asarray(res_scale, float))
-        Q = col(p.res_q)
+        rs = np.asarray(res_scale, float)
+        if x.ndim == 2 and rs.ndim == 1:
+            rs = rs[:, None]
+        P = k.res_p * rs
         vfd, vfq = x[lay.vf_d], x[lay.vf_q]
         m2 = vfd**2 + vfq**2
-        ti = col(p.res_tau_i)
-        dx[lay.ires_d] += (P * vfd + Q * vfq) / m2 / ti
-        dx[lay.ires_q] += (P * vfq - Q * vfd) / m2 / ti
+        dx[lay.ires_d] += (P * vfd + k.res_q * vfq) / m2 / k.res_tau_i
+        dx[lay.ires_q] += (P * vfq - k.res_q * vfd) / m2 / k.res_tau_i
     return dx
+
+
+@dataclass(frozen=True)
+class RhsConstants:
+    """Per-plant factors of ``rhs``, as vectors (one state) or columns (stage matrices)."""
+
+    c: np.ndarray
+    E: np.ndarray
+    inv_M: np.ndarray  # 1 / M
+    kx_E: np.ndarray  # (omega_0 / x_d) * E
+    res_p: np.ndarray
+    res_q: np.ndarray
+    res_tau_i: np.ndarray
+
+    @classmethod
+    def of(cls, p: Plant, columns: bool) -> RhsConstants:
+        def shape(a: np.ndarray) -> np.ndarray:
+            return a[:, None] if columns else a
+
+        return cls(shape(p.c), shape(p.E), shape(1 / p.M), shape(p.omega0 / p.x_d) * shape(p.E),
+                   shape(p.res_p), shape(p.res_q), shape(p.res_tau_i))
 
 
 def jacobian(p: Plant, x: np.ndarray, load_scale: np.ndarray,
