@@ -122,7 +122,9 @@ class AreaLogic:
         self.area_prm, self.agc_prm = prm.area[a], prm.agc[a]
         self.bias = float(prm.natural_bias[a])
         self.tie_key, self.us_key = keys.tie(area_id), keys.us(area_id)
-        self.resync_key, self.resync_from = keys.zr(area_id), "coordinator"
+        self.zr_key = keys.zr(area_id)
+        self.cmd_keys = [keys.cmd(area_id, g) for g in self.gens]
+        self.resync_key, self.resync_from = self.zr_key, "coordinator"
         self.zc_keys = [keys.zc(g) for g in self.gens]
         self.st, self.agc_st = AreaState(0.0, 0.0), AgcState(0.0, 0.0)
         self.v_up = np.zeros(len(self.gens))
@@ -200,12 +202,12 @@ class AreaLogic:
             if self.control == "eagc":
                 self.v_up = cmd
             ace = tie_export - prm.tie_schedule + self.bias * (freq - 1.0)
-            out.append(Out(self.keys.zr(self.area_id), "zr", k, now, per.ttl(per.system),
+            out.append(Out(self.zr_key, "zr", k, now, per.ttl(per.system),
                            {"z_r": self.st.z_r, "ace": ace, "tie_integral": self.st.tie_integral,
                             "agc_integral": self.agc_st.integral}))
         if self.control == "agc" and per.is_agc_tick(k):
             self.agc_st, self.v_up = agc_step(agc, self.agc_st, tie_export, freq)
-        for j, g in enumerate(self.gens):
-            out.append(Out(self.keys.cmd(self.area_id, g), "cmd", k, now, per.ttl(per.area),
+        for j, key in enumerate(self.cmd_keys):
+            out.append(Out(key, "cmd", k, now, per.ttl(per.area),
                            {"v_up": self.v_up[j]}))
         return out
