@@ -17,7 +17,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from pathlib import Path
 
 from recordings.mcapio import McapSink
@@ -105,7 +105,19 @@ def _summarizer(case, conf: RunConfig):
     return RunSummarizer(case, conf.control, float(conf.duration or case.scenario.duration_s))
 
 
-def write_summary(sink: McapSink, summarizer: list, pending: list[tuple[str, bytes]],
+# the summary is built when nothing has arrived for SUMMARY_IDLE_S, SUMMARY_BATCH messages
+# at a time: writing comes first (a recorder too slow would hold the senders back)
+SUMMARY_IDLE_S, SUMMARY_BATCH = 2e-4, 50
+
+
+def feed(summarizer, pending: deque[tuple[str, bytes]], n: int | None = None) -> None:
+    """Add the oldest ``n`` (all: None) recorded messages to the run's summary."""
+    for _ in range(len(pending) if n is None else min(n, len(pending))):
+        key, data = pending.popleft()
+        summarizer.add(key, decode_or_none(data))
+
+
+def write_summary(sink: McapSink, summarizer: list, pending: deque[tuple[str, bytes]],
                   wait_s: float = 10.0) -> None:
     """Metadata ``summary``: the run's summary.json from every message recorded (what
     ``eagc run`` reports without reading the file back). Left out, with a line on stderr,
@@ -114,11 +126,8 @@ def write_summary(sink: McapSink, summarizer: list, pending: list[tuple[str, byt
     while not summarizer and time.monotonic() < deadline:
         time.sleep(0.01)
     try:
-        s = summarizer[0]
-        for key, data in pending:
-            s.add(key, decode_or_none(data))
-        pending.clear()
-        sink.metadata("summary", {"json": json.dumps(s.summary())})
+        feed(summarizer[0], pending)
+        sink.metadata("summary", {"json": json.dumps(summarizer[0].summary())})
     except Exception as exc:
         print(f"recorder: no summary in the file ({type(exc).__name__}: {exc})",
               file=sys.stderr, flush=True)
@@ -142,7 +151,7 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
 
     rules, seed = impairment_setup(conf, case.scenario.impairments, case.scenario.impairment_seed)
     describe(sink, case, conf.scenario, {"rules": list(rules)}, seed)
-    pending: list[tuple[str, bytes]] = []  # recorded before the summarizer was ready
+    pending: deque[tuple[str, bytes]] = deque()  # recorded, not yet in the summary
     received_from: Counter[str] = Counter()
     announced: dict[str, int] = {}
     rejected: Counter[str] = Counter()
@@ -168,9 +177,12 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
             drain_deadline = None
             while True:
                 try:
-                    item = q.get(timeout=0.2)
+                    item = q.get(timeout=SUMMARY_IDLE_S if pending and summarizer else 0.2)
                 except queue.Empty:
                     item = None
+                    if pending and summarizer:  # nothing to write for a while: summarise
+                        feed(summarizer[0], pending, SUMMARY_BATCH)
+                        continue
                 if item is not None:
                     head = peek(item.payload)
                     seq = 0
@@ -190,10 +202,6 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
                             received_from[sender] += 1
                     sink.write(item.key, item.payload, item.recv_ns, item.sent_ns, seq)
                     pending.append((item.key, item.payload))
-                    if summarizer:
-                        for key, data in pending:
-                            summarizer[0].add(key, decode_or_none(data))
-                        pending.clear()
                 done = all(n in announced and received_from[n] >= announced[n] for n in names)
                 if done:  # the file is complete and closed before the recorder says so
                     reclaim_cpu()
