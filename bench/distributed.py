@@ -35,10 +35,12 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def lockstep(case_name: str, control: str, duration: float, repeat: int) -> dict:
     """`eagc run` lock-step: total wall, start-up (launch to first recorded message), tick loop
-    (first to last recorded message) and the end (summary from the recording); best of N."""
+    (first to last recorded message) and the end (summary, exits); best of N, with every
+    run's wall time and their median."""
     from recordings.mcapio import iter_messages
 
     best: dict = {}
+    walls: list[float] = []
     for _ in range(repeat):
         with tempfile.TemporaryDirectory() as d:
             t0_ns = time.time_ns()
@@ -46,6 +48,7 @@ def lockstep(case_name: str, control: str, duration: float, repeat: int) -> dict
             subprocess.run([*EAGC, "run", case_name, "--control", control, "--duration",
                             str(duration), "--out", d, "--quiet"], check=True)
             total = time.perf_counter() - t0
+            walls.append(round(total, 3))
             times = [lt for _, _, lt, *_ in iter_messages(Path(d) / "run.mcap")]
             loop = (max(times) - min(times)) / 1e9
             startup = (min(times) - t0_ns) / 1e9
@@ -54,7 +57,7 @@ def lockstep(case_name: str, control: str, duration: float, repeat: int) -> dict
                         "loop_s": round(loop, 3), "end_s": round(total - startup - loop, 3),
                         "messages": len(times),
                         "per_tick_ms": round(1e3 * loop / round(duration / 0.02), 3)}
-    return best
+    return {**best, "median_wall_s": round(float(np.median(walls)), 3), "runs_wall_s": walls}
 
 
 def monolithic(case_name: str, control: str, duration: float, repeat: int) -> float:
