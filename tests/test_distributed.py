@@ -183,9 +183,16 @@ def test_processes_started_by_hand(tmp_path):
     assert np.max(np.abs(dist["omega"] - simulate(case, "eagc", 4.0).traj["omega"])) <= 1e-9
 
 
+def _default_sigint() -> None:
+    """In the child before exec: SIGINT as in a terminal's foreground job (a test runner
+    started in the background of a script inherits it ignored, and so would the launcher)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_sigint_stops_every_process_cleanly(tmp_path):
     proc = subprocess.Popen([*EAGC, "run", "five_bus", "--clock", "realtime", "--duration", "60",
-                             "--out", str(tmp_path)], stderr=subprocess.PIPE, text=True)
+                             "--out", str(tmp_path)], stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint)
     out = _Lines(proc)
     pids = [int(m) for m in re.findall(r"pid (\d+)", "\n".join(
         out.wait_for(r"started plant \(pid (\d+)\)", 60) and [line for _, line in out.lines]))]
@@ -208,7 +215,8 @@ def test_ctrl_c_to_the_process_group_prints_no_traceback(tmp_path, when):
     """Ctrl-C in a terminal reaches the whole process group, children still importing their
     code included: every process ends quietly, the launcher with 130."""
     proc = subprocess.Popen([*EAGC, "run", "five_bus", "--duration", "30", "--out", str(tmp_path)],
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=_default_sigint)
     out = _Lines(proc)
     out.wait_for(when, 60)
     os.killpg(proc.pid, signal.SIGINT)
