@@ -14,14 +14,17 @@ if TYPE_CHECKING:  # the simulator is not needed to prepare a directory
 RUN_FILES = ("summary.json", "trajectories.npz", "frequency.png", "run.mcap")
 
 
-def prepare_out_dir(out: Path, overwrite: bool) -> Path:
-    """Create ``out``; refuse to replace an earlier run in it unless ``overwrite``."""
+def prepare_out_dir(out: Path, overwrite: bool, create: bool = True) -> Path:
+    """Create ``out``; refuse to replace an earlier run in it unless ``overwrite``
+    (``create=False``: only check, before any work is done)."""
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a directory")
     held = [f for f in RUN_FILES if (out / f).exists()]
     if held and not overwrite:
         raise UsageError(f"--out {out}: already holds a run ({held[0]}); "
                          "choose another directory or pass --overwrite")
+    if not create:
+        return out
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

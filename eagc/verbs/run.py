@@ -131,13 +131,15 @@ def main(args: argparse.Namespace) -> int:
 
     check_run_arguments(args)
     case = load_case(args.case, args.scenario)  # a bad case stops here, before any process
+    name = args.run_id.rsplit("-", 1)[0] if args.run_id else f"{case.name}-{args.control}"
+    out = args.out or Path("runs") / f"{name}_{args.clock}"
+    prepare_out_dir(out, args.overwrite, create=False)  # a run already there: stop here too
     # the processes import their code while the power flow is solved and the router opens
     pre = Prestarted(["recorder", *process_names([str(g) for g in case.gens.ids],
                                                  [str(a) for a in case.areas.ids])])
     try:
         conf = config_from_args(args)  # validates the rest before anything is written
-        name = conf.run_id.rsplit("-", 1)[0]
-        out = prepare_out_dir(args.out or Path("runs") / f"{name}_{args.clock}", args.overwrite)
+        out = prepare_out_dir(out, args.overwrite)
         from eagc.launcher import launch
 
         return launch(conf, out, connect=args.connect, quiet=args.quiet, prestarted=pre)
