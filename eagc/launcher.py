@@ -5,7 +5,9 @@ starts the recorder, the coordinator, the area agents, the generator agents and 
 as separate processes with the ``spawn`` start method, shows progress (it asks the plant
 for its newest grid message twice a second), reports a process that dies (its name and
 exit code, or the loss of its liveliness token), stops everything on Ctrl-C, and finally
-computes ``summary.json`` from the recording ``run.mcap``. A process the scenario faults
+writes ``summary.json``: the summary the recorder built from every message it wrote to
+``run.mcap`` (stored in the file), or, if the file has none, one read back from it. The
+processes themselves are spawned beforehand (eagc.child). A process the scenario faults
 kills itself at its fault time; the launcher starts it again at the restart time (in
 lock-step at once: it waits for the restart tick itself, and the plant waits for it).
 """

@@ -2,7 +2,7 @@
 
 Every layer is its own process (plant, one agent per generator, one per area, the
 coordinator, the recorder), talking only over Zenoh. Writes DIR/run.mcap and
-DIR/summary.json (the keys of ``eagc simulate``, computed from the recording).
+DIR/summary.json (the keys of ``eagc simulate``, from every recorded message).
 """
 
 from __future__ import annotations
