@@ -11,17 +11,22 @@ import signal
 from multiprocessing.connection import Connection
 from typing import Any
 
-# entry points by name: each process imports its own code, the launcher none of it
-PLANT, GEN, AREA = "plant_sim.process:main", "agents.process:gen_main", "agents.process:area_main"
-COORDINATOR, RECORDER = "coordinator.process:main", "recordings.recorder:main"
+# entry points ("module:function") by layer: each process imports its own code, the
+# launcher none of it
+ENTRY = {"plant": "plant_sim.process:main", "gen": "agents.process:gen_main",
+         "area": "agents.process:area_main", "coordinator": "coordinator.process:main",
+         "recorder": "recordings.recorder:main"}
 
 
-def entry_module(process: str) -> str:
-    """The module holding the entry point of a process named like 'gen/G1', 'plant'."""
-    layer = process.partition("/")[0]
-    entry = {"plant": PLANT, "gen": GEN, "area": AREA, "coordinator": COORDINATOR,
-             "recorder": RECORDER}[layer]
-    return entry.partition(":")[0]
+def entry_point(process: str) -> str:
+    """The entry point of a process named like 'gen/G1', 'plant'."""
+    return ENTRY[process.partition("/")[0]]
+
+
+def start_order(gen_ids: list[str], area_ids: list[str]) -> list[str]:
+    """Every process of a run, in the order they are started: recorder first, plant last."""
+    return (["recorder", "coordinator", *(f"area/{a}" for a in area_ids),
+             *(f"gen/{g}" for g in gen_ids), "plant"])
 
 
 def start_ignoring_sigint(p: mp.process.BaseProcess) -> None:
@@ -62,8 +67,8 @@ class Prestarted:
         self.waiting: dict[str, tuple[mp.process.BaseProcess, Connection]] = {}
         for name in names:
             recv, send = ctx.Pipe(duplex=False)
-            p = ctx.Process(target=wait_for_work, args=(name, entry_module(name), recv),
-                            name=name)
+            module = entry_point(name).partition(":")[0]
+            p = ctx.Process(target=wait_for_work, args=(name, module, recv), name=name)
             start_ignoring_sigint(p)
             recv.close()
             self.waiting[name] = (p, send)

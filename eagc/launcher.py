@@ -18,7 +18,6 @@ import json
 import multiprocessing as mp
 import os
 import queue
-import secrets
 import signal
 import sys
 import threading
@@ -27,21 +26,13 @@ from dataclasses import dataclass
 from multiprocessing.connection import wait as wait_for_exits
 from pathlib import Path
 
-from eagc.child import (
-    AREA,
-    COORDINATOR,
-    GEN,
-    PLANT,
-    RECORDER,
-    Prestarted,
-    start_ignoring_sigint,
-)
+from eagc.child import Prestarted, entry_point, start_ignoring_sigint, start_order
 from topology import load_case
 from topology.case import Case
 from wire.faults import FaultPlan
 from wire.process import run_process
 from wire.protocol import Keys, decode, decode_or_none
-from wire.runconf import RunConfig, process_names
+from wire.runconf import RunConfig, new_run_id, process_names
 from wire.transport import Node, free_tcp_endpoint, open_router
 
 
@@ -51,28 +42,15 @@ class Child:
     proc: mp.process.BaseProcess
 
 
-def new_run_id(case: str, control: str) -> str:
-    return f"{case}-{control}-{secrets.token_hex(3)}"
-
-
-def _targets(conf: RunConfig, case: Case, mcap_path: Path) -> list[tuple[str, tuple]]:
-    """(process name, (entry function, args...)) in start order: recorder first, plant last."""
-    out: list[tuple[str, tuple]] = [("recorder", (RECORDER, conf, str(mcap_path)))]
-    out.append(("coordinator", (COORDINATOR, conf)))
-    out += [(f"area/{a}", (AREA, conf, str(a))) for a in case.areas.ids]
-    out += [(f"gen/{g}", (GEN, conf, str(g))) for g in case.gens.ids]
-    out.append(("plant", (PLANT, conf)))
-    return out
-
-
-
-
-def _restart_target(conf: RunConfig, name: str, resume: int) -> tuple:
-    """(entry point, args...) of a faulted process started again at tick ``resume``."""
-    if name == "coordinator":
-        return (COORDINATOR, conf, resume)
+def _target(conf: RunConfig, name: str, mcap_path: Path, resume: int | None = None) -> tuple:
+    """(entry point, args...) of process ``name``; ``resume``: the tick a faulted agent or
+    coordinator is started again at."""
     layer, _, ident = name.partition("/")
-    return (GEN if layer == "gen" else AREA, conf, ident, resume)
+    if layer == "recorder":
+        args: tuple = (conf, str(mcap_path))
+    else:  # an agent names its generator or area; the plant and the coordinator nothing
+        args = (conf, ident) if ident else (conf,)
+    return (entry_point(name), *args, *(() if resume is None else (resume,)))
 
 
 def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
@@ -100,8 +78,9 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
                 if not quiet:
                     print(f"eagc run: started {name} (pid {p.pid})", file=sys.stderr, flush=True)
 
-            for name, (fn, *args) in _targets(conf, case, mcap_path):
-                start(name, fn, *args)
+            for name in start_order([str(g) for g in case.gens.ids],
+                                    [str(a) for a in case.areas.ids]):
+                start(name, *_target(conf, name, mcap_path))
             # what the summary at the end needs, imported while the run goes
             threading.Thread(target=_import_for_summary, daemon=True).start()
             if not quiet:
@@ -109,7 +88,7 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
                       f"endpoint {conf.endpoint}", file=sys.stderr, flush=True)
             status = _monitor(children, lq, lambda: _plant_tick(node, conf), eq, case,
                               duration, conf, quiet,
-                              lambda name, k: start(name, *_restart_target(conf, name, k)))
+                              lambda name, k: start(name, *_target(conf, name, mcap_path, k)))
             if status == 0:  # while the processes close their sessions
                 from recordings.report import load_run, recorded_summary, run_summary
 
@@ -149,7 +128,8 @@ def _plant_tick(node: Node, conf: RunConfig) -> int | None:
 def _monitor(children: dict[str, Child], lq: queue.Queue, plant_tick, eq: queue.Queue,
              case: Case, duration: float, conf: RunConfig, quiet: bool, restart,
              grace_s: float = 0.05) -> int:
-    """Watch exit codes, liveliness and progress until every child has ended; start a faulted
+    """Watch exit codes, liveliness and progress until every child has ended or the recorder
+    has closed its complete file; start a faulted
     process again when its restart is due (``restart(name, tick)``). Sleeps on the children's
     exit (``wait`` on their sentinels) between checks; asks the plant for its tick
     (``plant_tick()``) only to show progress or to time a real-time restart."""

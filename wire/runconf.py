@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
+import secrets
 from dataclasses import dataclass
 
 CLOCKS = ("lockstep", "realtime")
+
+
+def new_run_id(case: str, control: str) -> str:
+    """A fresh run id "<case>-<control>-<6 hex>" (its part before the last '-' names the
+    run's default output directory)."""
+    return f"{case}-{control}-{secrets.token_hex(3)}"
 
 
 @dataclass(frozen=True)

@@ -125,18 +125,19 @@ def auth_key_of(args: argparse.Namespace) -> str | None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from eagc.child import Prestarted
+    from eagc.child import Prestarted, start_order
     from topology import load_case
-    from wire.runconf import process_names
+    from wire.runconf import new_run_id
 
     check_run_arguments(args)
     case = load_case(args.case, args.scenario)  # a bad case stops here, before any process
-    name = args.run_id.rsplit("-", 1)[0] if args.run_id else f"{case.name}-{args.control}"
+    args.run_id = args.run_id or new_run_id(case.name, args.control)
+    name = args.run_id.rsplit("-", 1)[0]
     out = args.out or Path("runs") / f"{name}_{args.clock}"
     prepare_out_dir(out, args.overwrite, create=False)  # a run already there: stop here too
     # the processes import their code while the power flow is solved and the router opens
-    pre = Prestarted(["recorder", *process_names([str(g) for g in case.gens.ids],
-                                                 [str(a) for a in case.areas.ids])])
+    pre = Prestarted(start_order([str(g) for g in case.gens.ids],
+                                 [str(a) for a in case.areas.ids]))
     try:
         conf = config_from_args(args)  # validates the rest before anything is written
         out = prepare_out_dir(out, args.overwrite)
