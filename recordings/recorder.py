@@ -166,7 +166,7 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
                 "announced": json.dumps(announced), "rejected": json.dumps(dict(rejected))})
             sink.close()
 
-    summarizer: list = []  # built off the critical path (its imports), fed every message
+    summarizer: list = []  # built off the critical path (its imports), fed when idle
     threading.Thread(target=lambda: summarizer.append(_summarizer(case, conf)),
                      daemon=True).start()
     yield_cpu_to_control()  # after the set-up (the run waits for it), before the session

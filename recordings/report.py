@@ -48,10 +48,14 @@ def load_run(path: Path, case: Case | None = None) -> LoadedRun:
 def message_accounting(messages, faulted: tuple[str, ...] = ()) -> dict[str, Any]:
     """Per channel: messages recorded against the count its sender announced in its eos
     (``messages``: (key, payload or decoded message) pairs). See ``MessageAccounting``."""
+    return _accounting_of(messages).result(faulted)
+
+
+def _accounting_of(messages) -> MessageAccounting:
     acc = MessageAccounting()
     for key, data, *_ in messages:
         acc.add(key, decode_or_none(data))
-    return acc.result(faulted)
+    return acc
 
 
 class MessageAccounting:
@@ -138,10 +142,16 @@ class RunSummarizer:
         self.accounting.add(key, msg)
 
     def summary(self) -> dict[str, Any]:
-        out = case_summary(self.traj.arrays(), self.case, self.control, self.duration_s)
-        out["messages"] = self.accounting.result(
-            tuple(FaultPlan.for_case(self.case).never_back()))
-        return out
+        return _summary(self.case, self.control, self.duration_s, self.traj.arrays(),
+                        self.accounting)
+
+
+def _summary(case: Case, control: str, duration_s: float, traj: dict[str, np.ndarray],
+             accounting: MessageAccounting) -> dict[str, Any]:
+    """summary.json from a run's trajectories and message accounting."""
+    out = case_summary(traj, case, control, duration_s)
+    out["messages"] = accounting.result(tuple(FaultPlan.for_case(case).never_back()))
+    return out
 
 
 def recorded_summary(path: Path) -> dict[str, Any] | None:
@@ -152,8 +162,5 @@ def recorded_summary(path: Path) -> dict[str, Any] | None:
 
 def run_summary(run: LoadedRun) -> dict[str, Any]:
     """summary.json of a recorded run (the keys of ``eagc simulate``)."""
-    out = case_summary(run.traj, run.case, run.control, run.duration_s)
-    gone = tuple(FaultPlan.for_case(run.case).never_back())
-    out["messages"] = message_accounting(
-        run.decoded if run.decoded is not None else run.messages, gone)
-    return out
+    return _summary(run.case, run.control, run.duration_s, run.traj, _accounting_of(
+        run.decoded if run.decoded is not None else run.messages))

@@ -15,7 +15,7 @@ import numpy as np
 
 from agents.params import natural_bias
 from topology.case import Case
-from wire.protocol import Message, decode_or_none
+from wire.protocol import Message, decode_or_none, grid_area_field
 
 
 def trajectories(case: Case, messages: Iterable[tuple[str, bytes | Message | None]]
@@ -31,8 +31,6 @@ def trajectories(case: Case, messages: Iterable[tuple[str, bytes | Message | Non
 # the values each kind contributes, by the key's kind chunk (layer "system" for us)
 _TAKE = {"meas": ("omega", "p_e", "p_m"), "zc": ("z_c",), "u": ("u",),
          "tie": ("tie_export", "freq"), "zr": ("z_r",), "us": ("z_s",)}
-_PICK = {kind: (lambda val, f=fields: tuple(val[x] for x in f)) if len(fields) > 1
-         else (lambda val, f=fields[0]: (val[f],)) for kind, fields in _TAKE.items()}
 
 
 class TrajectoryBuilder:
@@ -44,8 +42,10 @@ class TrajectoryBuilder:
         self.case = case
         self.gens = [str(g) for g in case.gens.ids]
         self.areas = [str(a) for a in case.areas.ids]
+        # the grid's three values, then each area's tie export, then each area's frequency
         self._grid_fields = ("load_p", "res_p", "energy_residual",
-                             *(f"{f}:{a}" for f in ("tie_export", "freq") for a in self.areas))
+                             *(grid_area_field(f, a) for f in ("tie_export", "freq")
+                               for a in self.areas))
         self._rows: dict[str, dict[int, tuple[float, ...]]] = {}
         self._grid: dict[int, tuple[float, ...]] = {}
         self._parts: dict[str, tuple[str, str, str]] = {}
@@ -65,7 +65,7 @@ class TrajectoryBuilder:
             row = self._rows.get(key)
             if row is None:
                 row = self._rows[key] = {}
-            row[msg.tick] = _PICK[kind](msg.val)
+            row[msg.tick] = tuple(msg.val[f] for f in _TAKE[kind])
 
     def arrays(self) -> dict[str, np.ndarray]:
         case, gens, areas, grid = self.case, self.gens, self.areas, self._grid

@@ -144,6 +144,11 @@ def _is_eos_count(field: str) -> bool:
 GRID_AREA_FIELDS = ("tie_export", "freq")  # grid's per-area values: "<name>:<area id>"
 
 
+def grid_area_field(name: str, area: str) -> str:
+    """The grid value of quantity ``name`` (one of GRID_AREA_FIELDS) for one area."""
+    return f"{name}:{area}"
+
+
 def _is_grid_area_value(field: str) -> bool:
     """A grid value of one area: "tie_export:<area>" or "freq:<area>"."""
     name, sep, area = field.partition(":")
@@ -155,8 +160,8 @@ _MEMBER_FIELD = {"eos": _is_eos_count, "grid": _is_grid_area_value}  # kinds wit
 
 def grid_area_values(tie_export: dict[str, float], freq: dict[str, float]) -> dict[str, float]:
     """The per-area values of a grid message, from {area id: value} of each quantity."""
-    return {**{f"tie_export:{a}": v for a, v in tie_export.items()},
-            **{f"freq:{a}": v for a, v in freq.items()}}
+    return {**{grid_area_field("tie_export", a): v for a, v in tie_export.items()},
+            **{grid_area_field("freq", a): v for a, v in freq.items()}}
 
 
 def encode(msg: Message) -> bytes:
