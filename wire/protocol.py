@@ -304,7 +304,7 @@ def decode_or_none(data: bytes | Message | None) -> Message | None:
 
 _MEMBER_PATTERNS = {
     "eos": {"^(n|r):": {"type": "number"}, "^first$": {"type": "number"}},
-    "grid": {f"^({'|'.join(GRID_AREA_FIELDS)}):[A-Za-z0-9_.-]+$": {"type": "number"}},
+    "grid": {f"^({'|'.join(GRID_AREA_FIELDS)}):{_ID.pattern[1:]}": {"type": "number"}},  # id
 }
 
 
