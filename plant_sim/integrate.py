@@ -2,9 +2,12 @@
 
 Fit for co-simulation: the plant is advanced over one control period with its inputs
 held, in a fixed number of equal steps, so every run takes the same steps. The stage
-equations are solved by simplified Newton with the analytic sparse Jacobian; the LU
-factorisation of I - h (A_rk kron J) is kept across steps and refreshed when Newton
-slows down, after a topology event, or when the step changes.
+equations are solved by simplified Newton with the analytic Jacobian J, in the
+eigenbasis of A_rk^-1 (Hairer & Wanner, Solving ODEs II, IV.8): the 3n x 3n system
+I - h (A_rk kron J) splits into one real n x n system (gamma/h - J) and one complex
+(mu/h - J), with the same iterates. Their factors (dense inverses for small plants, sparse
+LU otherwise) are kept across steps and refreshed when Newton slows down, after a topology
+event, or when the step changes.
 """
 
 from __future__ import annotations
@@ -41,6 +44,22 @@ def _extrapolation() -> np.ndarray:
 
 RADAU_EXTRAPOLATE = _extrapolation()
 
+
+def _eigenbasis() -> tuple[np.ndarray, np.ndarray, float, complex]:
+    """(T, T^-1, gamma, mu) with T^-1 A_rk^-1 T = [[gamma, 0, 0], [0, a, b], [0, -b, a]] and
+    mu = a - i b: the real and the complex eigenvalue that decouple the stage equations."""
+    lam, vec = np.linalg.eig(np.linalg.inv(RADAU_A))
+    real = int(np.argmin(np.abs(lam.imag)))
+    cplx = int(np.argmax(lam.imag))
+    T = np.stack([vec[:, real].real, vec[:, cplx].real, vec[:, cplx].imag], axis=1)
+    T_inv = np.linalg.inv(T)
+    blocks = T_inv @ np.linalg.inv(RADAU_A) @ T
+    return T, T_inv, float(blocks[0, 0]), complex(blocks[1, 1], -blocks[1, 2])
+
+
+RADAU_T, RADAU_T_INV, RADAU_GAMMA, RADAU_MU = _eigenbasis()
+RADAU_A_INV = np.linalg.inv(RADAU_A)
+
 Rhs = Callable[[float, np.ndarray, np.ndarray], np.ndarray]  # f(t, X (n,3), t_stages) -> (n,3)
 Jac = Callable[[float, np.ndarray], sp.spmatrix]
 
@@ -48,10 +67,12 @@ Jac = Callable[[float, np.ndarray], sp.spmatrix]
 class RadauStepper:
     """Advance x by fixed steps of Radau IIA; keeps the factorisation between calls."""
 
-    def __init__(self, rhs: Rhs, jac: Jac, n: int, tol: float = 1e-10, max_iter: int = 7):
+    def __init__(self, rhs: Rhs, jac: Jac, n: int, tol: float = 1e-10, max_iter: int = 7,
+                 dense: bool = False):
         self.rhs, self.jac, self.n = rhs, jac, n
+        self.dense = dense  # dense inverses (small systems) instead of sparse LU
         self.tol, self.max_iter = tol, max_iter
-        self._lu = None
+        self._solvers = None  # (real, complex) solves of the current factors
         self._h = None
         self._z_prev: np.ndarray | None = None  # last step's stage increments (predictor)
         self._eta = 1.0  # estimated rate factor theta/(1-theta) of the last Newton solve
@@ -59,14 +80,23 @@ class RadauStepper:
 
     def invalidate(self) -> None:
         """Forget the factorisation and predictor (after a change of structure or inputs)."""
-        self._lu = None
+        self._solvers = None
         self._z_prev = None
         self._eta = 1.0
 
     def _factor(self, t: float, x: np.ndarray, h: float) -> None:
         J = self.jac(t, x)
-        big = sp.identity(3 * self.n, format="csc") - h * sp.kron(RADAU_A, J, format="csc")
-        self._lu = spla.splu(big)
+        if self.dense:
+            Jd = J.toarray() if sp.issparse(J) else np.asarray(J)
+            eye = np.eye(self.n)
+            real = np.linalg.inv(RADAU_GAMMA / h * eye - Jd)
+            cplx = np.linalg.inv(RADAU_MU / h * eye - Jd)
+            self._solvers = (real.__matmul__, cplx.__matmul__)
+        else:
+            eye = sp.identity(self.n, format="csc")
+            J = sp.csc_matrix(J)
+            self._solvers = (spla.splu(RADAU_GAMMA / h * eye - J).solve,
+                             spla.splu((RADAU_MU / h * eye - J).astype(complex)).solve)
         if self._h is not None and abs(self._h - h) > 1e-9 * h:
             self._z_prev = None
         self._h = h
@@ -74,7 +104,7 @@ class RadauStepper:
 
     def step(self, t: float, x: np.ndarray, h: float) -> np.ndarray:
         """One step of size h from (t, x); returns x(t + h)."""
-        if self._lu is None or abs(self._h - h) > 1e-9 * h:
+        if self._solvers is None or abs(self._h - h) > 1e-9 * h:
             self._factor(t, x, h)
         try:
             return self._solve(t, x, h)
@@ -93,6 +123,18 @@ class RadauStepper:
         self.invalidate()
         return out
 
+    def increment(self, F: np.ndarray, Z: np.ndarray, h: float) -> np.ndarray:
+        """Simplified-Newton increment dZ of the stages Z (n, 3) with F = f(stages):
+        (I - h A kron J) dZ = -(Z - h F A^T), solved as (A^-1/h kron I - I kron J) dZ =
+        F - Z A^-T / h in the eigenbasis of A^-1 (one real and one complex n x n solve)."""
+        solve_real, solve_complex = self._solvers
+        R = F @ RADAU_T_INV.T - Z @ (RADAU_A_INV.T @ RADAU_T_INV.T / h)
+        dW = np.empty_like(Z)
+        dW[:, 0] = solve_real(R[:, 0])
+        w = solve_complex(R[:, 1] + 1j * R[:, 2])
+        dW[:, 1], dW[:, 2] = w.real, w.imag
+        return dW @ RADAU_T.T
+
     def _solve(self, t: float, x: np.ndarray, h: float) -> np.ndarray:
         n = self.n
         # stage times, kept strictly inside (t, t + h): inputs that step at a step boundary
@@ -105,17 +147,16 @@ class RadauStepper:
             f0 = self.rhs(t, x[:, None], np.array([t]))[:, 0]
             self.stats["rhs_calls"] += 1
             Z = np.outer(f0, RADAU_C * h)  # predictor: explicit Euler to each stage
-        scale = self.tol * (1.0 + np.abs(x))
+        inv_scale = (1.0 / (self.tol * (1.0 + np.abs(x))))[:, None]
         prev = np.inf
         eta = self._eta
         for it in range(self.max_iter):
             F = self.rhs(t, x[:, None] + Z, ts)
             self.stats["rhs_calls"] += 1
-            G = Z - h * F @ RADAU_A.T
-            dZ = self._lu.solve(-G.T.reshape(-1)).reshape(3, n).T
+            dZ = self.increment(F, Z, h)
             Z += dZ
             self.stats["newton_iterations"] += 1
-            err = np.max(np.abs(dZ) / scale[:, None])
+            err = (np.abs(dZ) * inv_scale).max()
             if it > 0:
                 rate = err / prev  # contraction of simplified Newton
                 if rate >= 0.9:

@@ -29,7 +29,7 @@ from topology.case import Case
 # smallest X/R of an RL load (x_L >= LOAD_MIN_Q_RATIO * r_L); loads with less reactive
 # power get a shunt capacitor that supplies the difference at the operating point.
 LOAD_MIN_Q_RATIO = 0.1
-DENSE_MAX_STATES = 128  # up to this many states the rhs multiplies by dense matrices
+DENSE_MAX_STATES = 128  # up to this many states dense matrices beat scipy.sparse's per-call cost
 
 
 @dataclass(frozen=True)

@@ -143,6 +143,25 @@ def test_radau_predictor_extrapolates_a_cubic_exactly():
     assert np.max(np.abs(last - nxt)) > 1e-3  # the old guess (same increments) is not
 
 
+@pytest.mark.parametrize("dense", [True, False])
+def test_radau_eigenbasis_solve_equals_the_full_stage_system(dense):
+    """The real and complex n x n solves give the Newton increment of the 3n x 3n system
+    (I - h A kron J) dZ = -(Z - h F A^T), dense inverses and sparse LU alike."""
+    from plant_sim.integrate import RADAU_A, RadauStepper
+
+    sim = PlantSimulator(load_case("five_bus"))
+    n, h = sim.plant.n, 0.02
+    J = sim._jac(0.0, sim.x).toarray()
+    stepper = RadauStepper(sim._rhs, sim._jac, n, dense=dense)
+    stepper._factor(0.0, sim.x, h)
+    rng = np.random.default_rng(3)
+    F, Z = rng.normal(size=(n, 3)), 1e-3 * rng.normal(size=(n, 3))
+    full = np.eye(3 * n) - h * np.kron(RADAU_A, J)
+    expected = np.linalg.solve(full, -(Z - h * F @ RADAU_A.T).T.reshape(-1)).reshape(3, n).T
+    got = stepper.increment(F, Z, h)
+    assert np.max(np.abs(got - expected)) < 1e-12 * np.max(np.abs(expected))
+
+
 def test_radau_newton_converges_in_few_iterations():
     """With the extrapolated predictor and the rate-based stop, a closed-loop-like run (inputs
     changing every tick) needs at most 4 simplified-Newton iterations per step on average."""
