@@ -76,6 +76,10 @@ class GenLogic:
     def inputs(self) -> list[str]:
         return [self.meas_key, self.cmd_key]
 
+    def receivers(self) -> list[str]:
+        """The processes it sends to: u to the plant, z_c to its area."""
+        return ["plant", f"area/{self.area_id}"]
+
     def needs(self, k: int) -> list[tuple[str, int]]:
         due = self.per.command_due(k, self.control)
         return [(self.meas_key, k)] + ([(self.cmd_key, due)] if due is not None else [])
@@ -165,6 +169,10 @@ class AreaLogic:
 
     def inputs(self) -> list[str]:
         return [self.tie_key, self.us_key, *self.zc_keys]
+
+    def receivers(self) -> list[str]:
+        """The processes it sends to: its generators' shares, z_r to the coordinator."""
+        return [*(f"gen/{g}" for g in self.gens), "coordinator"]
 
     def needs(self, k: int) -> list[tuple[str, int]] | None:
         per = self.per

@@ -43,6 +43,10 @@ class CoordinatorLogic:
     def inputs(self) -> list[str]:
         return list(self.zr_keys)
 
+    def receivers(self) -> list[str]:
+        """The processes it sends to: u_s to every area."""
+        return [f"area/{a}" for a in self.areas]
+
     def needs(self, k: int) -> list[tuple[str, int]] | None:
         if not self.per.is_system_tick(k):
             return None

@@ -29,7 +29,7 @@ from wire.runconf import RunConfig, process_names
 from wire.transport import Node
 
 
-def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
+def main(conf: RunConfig) -> int:
     case = load_case(conf.case, conf.scenario)
     with Node(conf.endpoint, conf.run_id, "plant", auth_key=conf.auth_key,
               express=conf.clock == "realtime") as node:
@@ -51,7 +51,7 @@ def main(conf: RunConfig, wait_for_recorder: bool = True) -> int:
         peers = Peers(node)
         node.announce()
         others = [p for p in process_names(logic.gens, logic.areas) if p != "plant"]
-        peers.wait_alive(others + (["recorder"] if wait_for_recorder else []))
+        peers.wait_alive(others + (["recorder"] if conf.recorded else []))
 
         def monitor(k: int) -> None:
             """Publish the monitoring values of tick k (x is still x(t_k)). Lock-step: while

@@ -11,6 +11,7 @@ import sys
 import threading
 import time
 from collections import defaultdict
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -160,6 +161,35 @@ def test_concurrent_runs_on_one_router_stay_apart(tmp_path):
         dist = trajectories(case, msgs)
         mono = simulate(case, ctl, 5.0).traj
         assert np.max(np.abs(dist["omega"] - mono["omega"])) <= 1e-9
+
+
+def test_a_process_waits_for_the_tokens_of_the_live_processes_it_sends_to():
+    """No settling delay: a process starts once it sees the token of every receiver that
+    is up at its start tick (and of the recorder, in a recorded run); a missing one stops it
+    with a one-line error naming it."""
+    from wire.faults import FaultPlan
+    from wire.process import PeerTimeoutError, wait_for_receivers
+    from wire.runconf import RunConfig
+    from wire.transport import Node
+
+    endpoint = free_tcp_endpoint()
+    router = open_router(endpoint)
+    conf = RunConfig("five_bus", "eagc", "waits", endpoint, recorded=False)
+    plan = FaultPlan({"gen/G2": (0, None)})  # killed at tick 0: not waited for
+    try:
+        with Node(endpoint, "waits", "area/1") as waiter, Node(endpoint, "waits", "gen/G1") as g1:
+            g1.announce()
+            t0 = time.monotonic()
+            wait_for_receivers(waiter, conf, ["gen/G1", "gen/G2"], plan, timeout_s=5.0)
+            assert time.monotonic() - t0 < 2.0
+            with pytest.raises(PeerTimeoutError, match="recorder"):
+                wait_for_receivers(waiter, replace(conf, recorded=True), ["gen/G1"], plan,
+                                   timeout_s=0.5)
+            with pytest.raises(PeerTimeoutError, match="gen/G2"):
+                wait_for_receivers(waiter, conf, ["gen/G1", "gen/G2"], FaultPlan({}),
+                                   timeout_s=0.5)
+    finally:
+        router.close()
 
 
 def test_processes_started_by_hand(tmp_path):

@@ -85,19 +85,27 @@ class Peers:
                 self.back.discard(who)
 
     def wait_alive(self, names: list[str], timeout_s: float = 60.0) -> None:
-        """Block until every process in ``names`` holds its liveliness token."""
+        """Block until every process in ``names`` holds its liveliness token. A process
+        declares its token after its subscriptions, and a session receives a peer's
+        declarations in order: once the token is seen, what is put reaches that peer."""
         self._wait(names, self.alive, "alive", timeout_s)
-        time.sleep(0.1)  # let the peers' subscriptions settle on every route
 
     def wait_back(self, names: list[str], timeout_s: float = 60.0) -> None:
         """Block until every process in ``names`` has lost its token and holds it again."""
         self._wait(names, self.back, "back", timeout_s)
-        time.sleep(0.05)  # let its subscriptions settle on every route
 
 
 def wait_for_peers(node: Node, names: list[str], timeout_s: float = 60.0) -> None:
     """Block until every process in ``names`` holds its liveliness token."""
     Peers(node).wait_alive(names, timeout_s)
+
+
+def wait_for_receivers(node: Node, conf: RunConfig, receivers: list[str], plan: FaultPlan,
+                       start: int = 0, timeout_s: float = 60.0) -> None:
+    """Block until every process this one sends to at tick ``start`` holds its token: the
+    ``receivers`` not down then (``plan``), and the recorder of a recorded run."""
+    names = [p for p in receivers if not plan.down(p, start)]
+    wait_for_peers(node, names + (["recorder"] if conf.recorded else []), timeout_s)
 
 
 def die() -> None:
@@ -292,6 +300,9 @@ def serve(conf: RunConfig, process: str, build, realtime, watch=None,
     ``run_lockstep``. ``resume``: the tick a restarted process starts at; it first asks its
     upper neighbour for the last message it published on ``logic.resync_key``.
     Every process answers queries for the last payload it received on each of its inputs.
+    Before its first message it waits for the tokens of the processes it sends to
+    (``logic.receivers()``, and the recorder of a recorded run): what arrives meanwhile is
+    filed, and taken when the loop starts.
     """
     start = resume or 0
     with Node(conf.endpoint, conf.run_id, process, auth_key=conf.auth_key,
@@ -309,6 +320,7 @@ def serve(conf: RunConfig, process: str, build, realtime, watch=None,
         done = watch(node, logic) if watch else None
         inbox = inbox_of(conf, process, logic.per.tick)
         node.announce()
+        wait_for_receivers(node, conf, logic.receivers(), plan, start)
         if conf.clock == "lockstep":
             run_lockstep(logic, box, out, n_ticks, inbox, plan, start)
         else:

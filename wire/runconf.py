@@ -35,6 +35,7 @@ class RunConfig:
     seed: int | None = None
     auth_key: str | None = None  # HMAC-SHA256 key (hex) of an authenticated run
     latency_log: str | None = None  # real time: the plant writes its u latencies here (JSON)
+    recorded: bool = True  # a recorder records the run: every process waits for its token
 
 
 def process_names(gen_ids: list, area_ids: list) -> list[str]:

@@ -33,9 +33,23 @@ def resume_tick(args: argparse.Namespace, process: str) -> int | None:
     return tick
 
 
+def add_recorder_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--no-recorder", action="store_true",
+                   help="the run has no recorder: do not wait for one")
+
+
+def process_config(args: argparse.Namespace):
+    """The RunConfig of a process started by hand (its operating point from its own power
+    flow; ``--no-recorder``: nobody waits for a recorder)."""
+    from dataclasses import replace
+
+    conf = config_from_args(args, solve_operating_point=False)
+    return replace(conf, recorded=not getattr(args, "no_recorder", False))
+
+
 def add_plant_arguments(p: argparse.ArgumentParser) -> None:
     add_run_arguments(p, need_id=True)
-    p.add_argument("--no-recorder", action="store_true", help="do not wait for a recorder")
+    add_recorder_argument(p)
 
 
 def plant(args: argparse.Namespace) -> int:
@@ -44,7 +58,7 @@ def plant(args: argparse.Namespace) -> int:
     check_run_arguments(args)
     from wire.process import run_process
 
-    run_process("plant", main, config_from_args(args, solve_operating_point=False), not args.no_recorder)
+    run_process("plant", main, process_config(args))
     return 0
 
 
@@ -53,6 +67,7 @@ def add_agent_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("id", help="generator or area id")
     add_run_arguments(p, need_id=True)
     add_resume_argument(p)
+    add_recorder_argument(p)
 
 
 def agent(args: argparse.Namespace) -> int:
@@ -64,13 +79,14 @@ def agent(args: argparse.Namespace) -> int:
     fn = gen_main if args.layer == "gen" else area_main
     from wire.process import run_process
 
-    run_process(name, fn, config_from_args(args, solve_operating_point=False), args.id, start)
+    run_process(name, fn, process_config(args), args.id, start)
     return 0
 
 
 def add_coordinator_arguments(p: argparse.ArgumentParser) -> None:
     add_run_arguments(p, need_id=True)
     add_resume_argument(p)
+    add_recorder_argument(p)
 
 
 def coordinator(args: argparse.Namespace) -> int:
@@ -80,7 +96,7 @@ def coordinator(args: argparse.Namespace) -> int:
     start = resume_tick(args, "coordinator")
     from wire.process import run_process
 
-    run_process("coordinator", main, config_from_args(args, solve_operating_point=False), start)
+    run_process("coordinator", main, process_config(args), start)
     return 0
 
 
@@ -95,5 +111,5 @@ def record(args: argparse.Namespace) -> int:
     check_run_arguments(args)
     from wire.process import run_process
 
-    run_process("recorder", main, config_from_args(args, solve_operating_point=False), str(args.output))
+    run_process("recorder", main, process_config(args), str(args.output))
     return 0
