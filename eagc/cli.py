@@ -74,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from eagc.errors import UsageError
     from plant_sim.errors import ConvergenceError, PowerFlowError
-    from recordings.mcapio import RecordingError
+    from recordings.errors import RecordingError
     from topology.errors import TopologyError
     from wire.impair import ImpairmentError
 

@@ -20,15 +20,12 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from recordings.errors import RecordingError
 from wire.protocol import KINDS, json_schema
 
 PROFILE = "eagc"
 CHUNK_SIZE = 256 * 1024
 MAGIC = b"\x89MCAP0\r\n"
-
-
-class RecordingError(ValueError):
-    """A file that is not a usable recording; the message says what is wrong with it."""
 
 
 class McapSink:

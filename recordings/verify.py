@@ -15,7 +15,7 @@ from coordinator.system import system_params
 from plant_sim.logic import PlantLogic
 from plant_sim.measure import operating_point
 from plant_sim.model import build_plant
-from recordings.mcapio import RecordingError
+from recordings.errors import RecordingError
 from recordings.report import LoadedRun, load_run
 from wire.faults import FaultPlan
 from wire.impair import inbox_for, receive
