@@ -1,8 +1,8 @@
 """Component (generator) level of E-AGC: the paper's eqs. (7) and (10), in discrete time.
 
-All functions are pure and vectorized over generators; a generator agent calls them
-with arrays of length one, ``eagc simulate`` with all generators at once, so both give
-the same numbers.
+All functions are pure and elementwise over generators: ``eagc simulate`` calls them with
+arrays over all generators at once, a generator agent with its own unit's floats, and
+both give the same numbers.
 
 Units: powers in pu on S_b; the upper-layer command ``v_up`` is a power (pu); the
 governor input is u_AGC = (r/K_t) v in pu speed, as eq. (1) expects it.
@@ -14,14 +14,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+PerGen = np.ndarray | float  # one value per generator, or one generator's value
+
 
 @dataclass(frozen=True)
 class ComponentParams:
     """Per-generator constants the agent knows about its own unit (system base)."""
 
-    p_ref: np.ndarray  # P_m^ref, pu
-    K_t: np.ndarray
-    r: np.ndarray
+    p_ref: PerGen  # P_m^ref, pu
+    K_t: PerGen
+    r: PerGen
     period: float  # T_c, s
     washout: float  # T_w, s
     gain: float  # kappa on the paper's u_AGC,c
@@ -30,9 +32,9 @@ class ComponentParams:
 
 @dataclass(frozen=True)
 class ComponentState:
-    p_e_lowpass: np.ndarray  # low-pass of P_e - P_m^ref (the washout's memory), pu
-    z_c: np.ndarray  # component interaction variable, pu*s (eq. 7)
-    v_applied: np.ndarray  # power command applied over the last period, pu
+    p_e_lowpass: PerGen  # low-pass of P_e - P_m^ref (the washout's memory), pu
+    z_c: PerGen  # component interaction variable, pu*s (eq. 7)
+    v_applied: PerGen  # power command applied over the last period, pu
 
 
 def initial_component_state(n: int) -> ComponentState:
@@ -40,15 +42,15 @@ def initial_component_state(n: int) -> ComponentState:
     return ComponentState(z.copy(), z.copy(), z.copy())
 
 
-def governor_input(prm: ComponentParams, v_total: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def governor_input(prm: ComponentParams, v_total: PerGen) -> tuple[PerGen, PerGen]:
     """u_AGC = (r/K_t) v saturated at +-u_max; also returns the power actually commanded."""
     u = np.minimum(np.maximum(prm.r / prm.K_t * v_total, -prm.u_max), prm.u_max)
     return u, prm.K_t / prm.r * u
 
 
-def component_step(prm: ComponentParams, st: ComponentState, p_e: np.ndarray,
-                   v_up: np.ndarray, local_control: bool = True
-                   ) -> tuple[ComponentState, np.ndarray]:
+def component_step(prm: ComponentParams, st: ComponentState, p_e: PerGen,
+                   v_up: PerGen, local_control: bool = True
+                   ) -> tuple[ComponentState, PerGen]:
     """One period of a generator agent at t_k.
 
     Eq. (10) through a washout:  v_c = kappa * HP(P_e - P_m^ref), HP = T_w s/(1 + T_w s),

@@ -31,7 +31,6 @@ from agents.component import (
     ComponentParams,
     ComponentState,
     component_step,
-    initial_component_state,
 )
 from agents.lqr import OverLive
 from agents.params import AgentParams, Periods
@@ -50,7 +49,8 @@ class GenLogic:
             raise ValueError(f"gen/{gen_id}: no such generator in {case.name} ({', '.join(ids)})")
         i = ids.index(gen_id)
         c = component
-        self.own = ComponentParams(c.p_ref[i:i + 1], c.K_t[i:i + 1], c.r[i:i + 1], c.period,
+        # its own unit's constants and state as floats: the same law, elementwise
+        self.own = ComponentParams(float(c.p_ref[i]), float(c.K_t[i]), float(c.r[i]), c.period,
                                    c.washout, c.gain, c.u_max)
         self.per, self.control, self.keys, self.gen_id = periods, control, keys, gen_id
         self.area_id = str(case.areas.ids[case.gens.area[i]])
@@ -59,10 +59,10 @@ class GenLogic:
         self.u_key, self.zc_key = keys.u(gen_id), keys.zc(gen_id)
         # a restarted agent re-synchronises from its last z_c, which its area holds
         self.resync_key, self.resync_from = self.zc_key, f"area/{self.area_id}"
-        self.state = initial_component_state(1)
+        self.state = ComponentState(0.0, 0.0, 0.0)
         self.v_up = 0.0
         self.cmd: Message | None = None  # last usable area command
-        self.p_e = float(self.own.p_ref[0])  # held when no measurement is usable
+        self.p_e = self.own.p_ref  # held when no measurement is usable
         self._resync_lowpass = False
 
     def resume(self, last_zc: Message | None) -> None:
@@ -70,7 +70,7 @@ class GenLogic:
         Nothing was applied while it was gone, and the washout starts at rest on the first
         measurement, so the restart adds no step of its own."""
         z = 0.0 if last_zc is None else last_zc.val["z_c"]
-        self.state = ComponentState(np.zeros(1), np.array([z]), np.zeros(1))
+        self.state = ComponentState(0.0, z, 0.0)
         self._resync_lowpass = True
 
     def inputs(self) -> list[str]:
@@ -94,21 +94,21 @@ class GenLogic:
             self.v_up *= per.decay(1)
         if self.meas_key in msgs:
             self.p_e = msgs[self.meas_key].val["p_e"]
-        p_e = np.array([self.p_e])
         if self._resync_lowpass:
-            self.state = dataclasses.replace(self.state, p_e_lowpass=p_e - self.own.p_ref)
+            self.state = dataclasses.replace(self.state, p_e_lowpass=self.p_e - self.own.p_ref)
             self._resync_lowpass = False
         before = self.state
-        self.state, u = component_step(self.own, self.state, p_e, np.array([self.v_up]),
+        self.state, u = component_step(self.own, self.state, self.p_e, self.v_up,
                                        local_control=self.control == "eagc")
         if not supervised and k > 0:
             # nobody acts on z_c while the area is gone: hold it (no wind-up to release
             # on the area's return); its last value is what the area knows
             self.state = dataclasses.replace(self.state, z_c=before.z_c)
-        out = [Out(self.u_key, "u", k, k * tick, per.ttl(1), {"u": u[0]})]
+        out = [Out(self.u_key, "u", k, k * tick, per.ttl(1), {"u": float(u)})]
         if per.is_area_tick(k):  # the area reads z_c at its own period only
             out.append(Out(self.zc_key, "zc", k, k * tick, per.ttl(per.area),
-                           {"z_c": self.state.z_c[0], "v_applied": self.state.v_applied[0]}))
+                           {"z_c": float(self.state.z_c),
+                            "v_applied": float(self.state.v_applied)}))
         return out
 
 
