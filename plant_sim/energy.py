@@ -30,21 +30,19 @@ class EnergyBalance:
 
 def energy_balance(p: Plant, x: np.ndarray, dx: np.ndarray) -> EnergyBalance:
     """Energy balance at state x with derivative dx = rhs(x)."""
-    lay, w0, ln = p.lay, p.omega0, p.case.lines
-    ig = x[lay.ig_d] + 1j * x[lay.ig_q]
-    dig = dx[lay.ig_d] + 1j * dx[lay.ig_q]
-    il = (x[lay.il_d] + 1j * x[lay.il_q]) * p.line_on
-    dil = (dx[lay.il_d] + 1j * dx[lay.il_q]) * p.line_on
-    v = x[lay.v_d] + 1j * x[lay.v_q]
-    dv = dx[lay.v_d] + 1j * dx[lay.v_q]
+    lay, w0, ln, on = p.lay, p.omega0, p.case.lines, p.line_on
 
-    def sq(z: np.ndarray) -> np.ndarray:  # |z|^2
-        return z.real * z.real + z.imag * z.imag
+    def sq(d: slice, q: slice, mask: np.ndarray | float = 1.0) -> np.ndarray:  # |z|^2
+        zd, zq = x[d] * mask, x[q] * mask
+        return zd * zd + zq * zq
 
-    def rate(z: np.ndarray, dz: np.ndarray) -> np.ndarray:  # Re(conj(z) dz) = d/dt |z|^2 / 2
-        return z.real * dz.real + z.imag * dz.imag
+    def rate(d: slice, q: slice, mask: np.ndarray | float = 1.0) -> np.ndarray:
+        # Re(conj(z) dz/dt) = d/dt |z|^2 / 2
+        return (x[d] * dx[d] + x[q] * dx[q]) * mask
 
-    losses = p.r_a @ sq(ig) + ln.r @ sq(il) + p.bus_g @ sq(v)
-    stored = (p.x_d @ rate(ig, dig) + ln.x @ rate(il, dil) + p.bus_b @ rate(v, dv)) / w0
+    losses = (p.r_a @ sq(lay.ig_d, lay.ig_q) + ln.r @ sq(lay.il_d, lay.il_q, on)
+              + p.bus_g @ sq(lay.v_d, lay.v_q))
+    stored = (p.x_d @ rate(lay.ig_d, lay.ig_q) + ln.x @ rate(lay.il_d, lay.il_q, on)
+              + p.bus_b @ rate(lay.v_d, lay.v_q)) / w0
     return EnergyBalance(float(electrical_power(p, x).sum()), float(res_powers(p, x).sum()),
                          float(load_powers(p, x).sum()), float(losses), float(stored))

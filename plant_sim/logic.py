@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from plant_sim.energy import energy_balance
-from plant_sim.measure import area_measurements, generator_measurements
+from plant_sim.measure import AreaMeasurement, area_measurements, generator_measurements
 from plant_sim.simulator import PlantSimulator
 from topology.case import Case
 from topology.periods import periods_of
@@ -36,6 +36,7 @@ class PlantLogic:
         self.u_keys = [keys.u(g) for g in self.gens]
         self.u = np.zeros(len(self.gens))
         self.u_msg: list[Message | None] = [None] * len(self.gens)
+        self._areas_at: tuple[int, AreaMeasurement] | None = None  # (tick, its measurement)
 
     def inputs(self) -> list[str]:
         return list(self.u_keys)
@@ -53,7 +54,7 @@ class PlantLogic:
                                                      "p_m": gm.p_m[i], "valve": gm.valve[i]})
                for i, g in enumerate(self.gens)]
         if self.per.sends_commands(k, self.control):
-            am = area_measurements(sim.plant, x)
+            am = self._area_measurements(k)
             out += [Out(keys.tie(a), "tie", k, t, self.tie_ttl,
                         {"tie_export": am.tie_export[j], "freq": am.freq[j]})
                     for j, a in enumerate(self.areas)]
@@ -64,11 +65,17 @@ class PlantLogic:
         network energy balance does not depend on u)."""
         sim, x = self.sim, self.sim.x
         eb = energy_balance(sim.plant, x, sim.derivative(self.u))
-        am = area_measurements(sim.plant, x)
+        am = self._area_measurements(k)
         return [Out(self.keys.grid(), "grid", k, k * self.tick, self.ttl, {
             "load_p": eb.loads, "res_p": eb.res, "energy_residual": eb.residual,
             **grid_area_values(dict(zip(self.areas, am.tie_export, strict=True)),
                                dict(zip(self.areas, am.freq, strict=True)))})]
+
+    def _area_measurements(self, k: int) -> AreaMeasurement:
+        """The areas' measurement at tick k (x(t_k)), computed once for tie and grid."""
+        if self._areas_at is None or self._areas_at[0] != k:
+            self._areas_at = (k, area_measurements(self.sim.plant, self.sim.x))
+        return self._areas_at[1]
 
     def needs(self, k: int) -> list[tuple[str, int]]:
         return [(key, k) for key in self.u_keys]

@@ -34,44 +34,30 @@ def generator_measurements(p: Plant, x: np.ndarray) -> GeneratorMeasurement:
                                 x[lay.p_m].copy(), x[lay.valve].copy())
 
 
-def line_end_powers(p: Plant, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Complex power entering each line at its from end and leaving it at its to end."""
-    lay, ln = p.lay, p.case.lines
-    v = x[lay.v_d] + 1j * x[lay.v_q]
-    i = (x[lay.il_d] + 1j * x[lay.il_q]) * p.line_on
-    return v[ln.f] * np.conj(i) / ln.tap, v[ln.t] * np.conj(i)
-
-
 def area_measurements(p: Plant, x: np.ndarray) -> AreaMeasurement:
-    case = p.case
-    ln = case.lines
-    s_from, s_to = line_end_powers(p, x)
-    na = case.n_areas
-    area = case.buses.area
-    export = np.zeros(na)
-    tie = ln.tie
-    np.add.at(export, area[ln.f[tie]], s_from.real[tie])
-    np.add.at(export, area[ln.t[tie]], -s_to.real[tie])
-    w = x[p.lay.omega]
-    m_area = np.bincount(case.gens.area, weights=p.M, minlength=na)
-    freq = np.bincount(case.gens.area, weights=p.M * w, minlength=na) / m_area
+    """Each area's net export on its tie lines, Re(v conj(i)) at its own end of each, and
+    its centre-of-inertia speed (real arithmetic: this runs every tick)."""
+    lay, ln = p.lay, p.case.lines
+    tie, f, t = p.tie_lines
+    vd, vq = x[lay.v_d], x[lay.v_q]
+    id_, iq = x[lay.il_d][tie] * p.line_on[tie], x[lay.il_q][tie] * p.line_on[tie]
+    leaving = (vd[f] * id_ + vq[f] * iq) / ln.tap[tie]  # entering the line at its from end
+    arriving = vd[t] * id_ + vq[t] * iq  # leaving it at its to end
+    export = p.tie_from_area @ leaving - p.tie_to_area @ arriving
+    freq = p.area_inertia_share @ x[lay.omega]
     return AreaMeasurement(export, freq)
 
 
 def load_powers(p: Plant, x: np.ndarray) -> np.ndarray:
-    """Active power drawn by each load at its terminals, pu."""
+    """Active power drawn by each load at its terminals, Re(v conj(i)), pu."""
     lay = p.lay
-    v = x[lay.v_d] + 1j * x[lay.v_q]
-    i = x[lay.iload_d] + 1j * x[lay.iload_q]
-    return (v[p.load_bus] * np.conj(i)).real
+    return x[lay.v_d][p.load_bus] * x[lay.iload_d] + x[lay.v_q][p.load_bus] * x[lay.iload_q]
 
 
 def res_powers(p: Plant, x: np.ndarray) -> np.ndarray:
-    """Active power injected by each renewable, pu."""
+    """Active power injected by each renewable, Re(v conj(i)), pu."""
     lay = p.lay
-    v = x[lay.v_d] + 1j * x[lay.v_q]
-    i = x[lay.ires_d] + 1j * x[lay.ires_q]
-    return (v[p.res_bus] * np.conj(i)).real
+    return x[lay.v_d][p.res_bus] * x[lay.ires_d] + x[lay.v_q][p.res_bus] * x[lay.ires_q]
 
 
 def operating_point(p: Plant, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -89,6 +89,32 @@ class Plant:
         return self._rhs_constants[columns]
 
     @cached_property
+    def tie_lines(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(tie-line indices, their from buses, their to buses)."""
+        ln = self.case.lines
+        tie = np.flatnonzero(ln.tie)
+        return tie, ln.f[tie], ln.t[tie]
+
+    @cached_property
+    def tie_from_area(self) -> np.ndarray:
+        """(area, tie line) incidence of each tie line's from end."""
+        area = self.case.buses.area
+        return np.eye(self.case.n_areas)[:, area[self.tie_lines[1]]]
+
+    @cached_property
+    def tie_to_area(self) -> np.ndarray:
+        """(area, tie line) incidence of each tie line's to end."""
+        area = self.case.buses.area
+        return np.eye(self.case.n_areas)[:, area[self.tie_lines[2]]]
+
+    @cached_property
+    def area_inertia_share(self) -> np.ndarray:
+        """(area, generator) M_i / M_area: a row times omega is the area's COI speed."""
+        g = self.case.gens
+        member = np.eye(self.case.n_areas)[:, g.area]
+        return member * self.M / (member @ self.M)[:, None]
+
+    @cached_property
     def load_coupling(self) -> np.ndarray | sp.csr_matrix:
         """A_load_v for products, dense like ``linear`` for small plants."""
         return self.A_load_v.toarray() if self.n <= DENSE_MAX_STATES else self.A_load_v
