@@ -15,7 +15,8 @@ from topology.case import Case
 
 @dataclass(frozen=True)
 class Layout:
-    """Where each state block lives in x. Block names follow the paper's symbols."""
+    """Where each state block lives in x. Block names follow the paper's symbols; each d
+    block is followed by its q block (``rhs`` updates the two at once)."""
 
     n_gen: int
     n_line: int

@@ -115,9 +115,12 @@ class Plant:
         return member * self.M / (member @ self.M)[:, None]
 
     @cached_property
-    def load_coupling(self) -> np.ndarray | sp.csr_matrix:
-        """A_load_v for products, dense like ``linear`` for small plants."""
-        return self.A_load_v.toarray() if self.n <= DENSE_MAX_STATES else self.A_load_v
+    def load_rows_coupling(self) -> np.ndarray | sp.csr_matrix:
+        """The load-current rows (d then q) of A_load_v, dense like ``linear`` for small
+        plants (the other rows are zero)."""
+        lay = self.lay
+        rows = self.A_load_v[lay.iload_d.start:lay.iload_q.stop]
+        return rows.toarray() if self.n <= DENSE_MAX_STATES else rows.tocsr()
 
 
 def build_plant(case: Case) -> tuple[Plant, np.ndarray]:
@@ -306,20 +309,18 @@ def rhs(p: Plant, x: np.ndarray, u: np.ndarray, load_scale: np.ndarray,
     dx += k.c
     du = u / p.T_g
     dx[lay.valve] += du[:, None] if x.ndim == 2 else du
-    # loads: voltage coupling times the load factor (eq. 2 with L, R scaled by 1/factor)
+    # loads: voltage coupling times the load factor (eq. 2 with L, R scaled by 1/factor),
+    # on the d and q rows at once (adjacent blocks)
     ls = np.asarray(load_scale, float)
     if x.ndim == 2 and ls.ndim == 1:
         ls = ls[:, None]
-    coupling = p.load_coupling @ x
-    dx[lay.iload_d] += ls * coupling[lay.iload_d]
-    dx[lay.iload_q] += ls * coupling[lay.iload_q]
+    dx[k.iload] += np.concatenate([ls, ls]) * (p.load_rows_coupling @ x)
     # generator EMF and electrical power (the nonlinearity P_e = f_1 of eq. 1)
     dl = x[lay.delta]
     cs, sn = np.cos(dl), np.sin(dl)
     pe = k.E * (cs * x[lay.ig_d] + sn * x[lay.ig_q])
     dx[lay.omega] -= pe * k.inv_M
-    dx[lay.ig_d] += k.kx_E * cs
-    dx[lay.ig_q] += k.kx_E * sn
+    dx[k.ig] += k.kx_E2 * np.concatenate([cs, sn])
     # renewable current reference conj(S)/conj(v_f)
     if lay.n_res:
         rs = np.asarray(res_scale, float)
@@ -327,9 +328,9 @@ def rhs(p: Plant, x: np.ndarray, u: np.ndarray, load_scale: np.ndarray,
             rs = rs[:, None]
         P = k.res_p * rs
         vfd, vfq = x[lay.vf_d], x[lay.vf_q]
-        m2 = vfd**2 + vfq**2
-        dx[lay.ires_d] += (P * vfd + k.res_q * vfq) / m2 / k.res_tau_i
-        dx[lay.ires_q] += (P * vfq - k.res_q * vfd) / m2 / k.res_tau_i
+        gain = k.inv_tau_i / (vfd * vfd + vfq * vfq)
+        dx[lay.ires_d] += (P * vfd + k.res_q * vfq) * gain
+        dx[lay.ires_q] += (P * vfq - k.res_q * vfd) * gain
     return dx
 
 
@@ -340,18 +341,24 @@ class RhsConstants:
     c: np.ndarray
     E: np.ndarray
     inv_M: np.ndarray  # 1 / M
-    kx_E: np.ndarray  # (omega_0 / x_d) * E
+    kx_E2: np.ndarray  # (omega_0 / x_d) * E, for the d then the q rows of i_G
     res_p: np.ndarray
     res_q: np.ndarray
-    res_tau_i: np.ndarray
+    inv_tau_i: np.ndarray  # 1 / tau_i of each renewable
+    ig: slice  # the i_G rows, d then q
+    iload: slice  # the load-current rows, d then q
 
     @classmethod
     def of(cls, p: Plant, columns: bool) -> RhsConstants:
         def shape(a: np.ndarray) -> np.ndarray:
             return a[:, None] if columns else a
 
-        return cls(shape(p.c), shape(p.E), shape(1 / p.M), shape(p.omega0 / p.x_d) * shape(p.E),
-                   shape(p.res_p), shape(p.res_q), shape(p.res_tau_i))
+        lay = p.lay
+        kx_E = p.omega0 / p.x_d * p.E
+        return cls(shape(p.c), shape(p.E), shape(1 / p.M), shape(np.concatenate([kx_E, kx_E])),
+                   shape(p.res_p), shape(p.res_q), shape(1 / p.res_tau_i),
+                   slice(lay.ig_d.start, lay.ig_q.stop),
+                   slice(lay.iload_d.start, lay.iload_q.stop))
 
 
 def jacobian(p: Plant, x: np.ndarray, load_scale: np.ndarray,
