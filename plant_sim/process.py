@@ -19,6 +19,7 @@ from wire.impair import receive
 from wire.process import (
     Outbox,
     Peers,
+    freeze_heap,
     inbox_of,
     plan_of,
     rejected_counts,
@@ -52,6 +53,7 @@ def main(conf: RunConfig) -> int:
         node.announce()
         others = [p for p in process_names(logic.gens, logic.areas) if p != "plant"]
         peers.wait_alive(others + (["recorder"] if conf.recorded else []))
+        freeze_heap()
 
         def monitor(k: int) -> None:
             """Publish the monitoring values of tick k (x is still x(t_k)). Lock-step: while

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import os
 import queue
 import resource
@@ -30,6 +31,13 @@ def _raise_interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
+def freeze_heap() -> None:
+    """Move everything allocated so far (modules, the case, the logic, the session) out of
+    the cyclic collector's reach: it is never garbage, and a process that keeps it out of
+    the collector's scans runs its ticks and its interpreter exit cheaper."""
+    gc.freeze()
+
+
 def run_process(name: str, fn: Callable[..., int] | str, *args: Any) -> None:
     """Entry of a spawned process: SIGTERM behaves like SIGINT, errors are one line, exit code set.
 
@@ -41,6 +49,7 @@ def run_process(name: str, fn: Callable[..., int] | str, *args: Any) -> None:
 
             module, _, attr = fn.partition(":")
             fn = getattr(importlib.import_module(module), attr)
+        freeze_heap()
         code = fn(*args)
         if os.environ.get("EAGC_CPU_REPORT"):
             ru = resource.getrusage(resource.RUSAGE_SELF)
@@ -321,6 +330,7 @@ def serve(conf: RunConfig, process: str, build, realtime, watch=None,
         inbox = inbox_of(conf, process, logic.per.tick)
         node.announce()
         wait_for_receivers(node, conf, logic.receivers(), plan, start)
+        freeze_heap()
         if conf.clock == "lockstep":
             run_lockstep(logic, box, out, n_ticks, inbox, plan, start)
         else:
