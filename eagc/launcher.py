@@ -30,7 +30,7 @@ from eagc.child import Prestarted, entry_point, start_ignoring_sigint, start_ord
 from topology import load_case
 from topology.case import Case
 from wire.faults import FaultPlan
-from wire.process import run_process
+from wire.process import freeze_heap, run_process
 from wire.protocol import Keys, decode, decode_or_none
 from wire.runconf import RunConfig, new_run_id, process_names
 from wire.transport import Node, free_tcp_endpoint, open_router
@@ -83,6 +83,7 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
                 start(name, *_target(conf, name, mcap_path))
             # what the summary at the end needs, imported while the run goes
             threading.Thread(target=_import_for_summary, daemon=True).start()
+            freeze_heap()  # the launcher, too, waits and exits cheaper
             if not quiet:
                 print(f"eagc run: {len(children)} processes, run id {conf.run_id}, "
                       f"endpoint {conf.endpoint}", file=sys.stderr, flush=True)
