@@ -46,7 +46,9 @@ def main(conf: RunConfig) -> int:
         node.serve_latest(out.keys.grid(), newest_grid.get)
         if conf.clock == "realtime":
             box.impair, box.speed = inbox, conf.speed
-        published_ns: list[int] = []  # when meas(k) went out (real time, --latency-log)
+        # when each generator's meas(k) went out, by its u key (real time, --latency-log)
+        published_ns: dict[str, list[int]] = {key: [] for key in logic.u_keys}
+        u_key_of = dict(zip((out.keys.meas(g) for g in logic.gens), logic.u_keys, strict=True))
         if conf.latency_log:
             box.arrivals = []
         peers = Peers(node)
@@ -70,9 +72,9 @@ def main(conf: RunConfig) -> int:
             elif back := plan.restarting_at(k):
                 peers.wait_back(back)  # a restarted agent must hear tick k
             outs = logic.local(k)
-            if box.arrivals is not None:
-                published_ns.append(time.time_ns())
             for o in outs:
+                if box.arrivals is not None and o.key in u_key_of:
+                    published_ns[u_key_of[o.key]].append(time.time_ns())
                 out.send(o)
             if conf.clock == "lockstep":
                 monitor(k)  # while the agents work on tick k
@@ -100,20 +102,20 @@ def main(conf: RunConfig) -> int:
                 step_s = max(step_s, time.monotonic() - t0) if k > 2 else 1e-3
         out.end_of_stream(rejected_counts(box, inbox))
         if box.arrivals is not None:
-            _write_latencies(conf.latency_log, logic.u_keys, box.arrivals, published_ns)
+            _write_latencies(conf.latency_log, box.arrivals, published_ns)
     return 0
 
 
-def _write_latencies(path: str, u_keys: list[str], arrivals, published_ns: list[int]) -> None:
-    """Latency of each u(k): from the publication of meas(k) to u(k) reaching the plant's
-    mailbox (it is applied from the plant's next step), in microseconds."""
+def _write_latencies(path: str, arrivals, published_ns: dict[str, list[int]]) -> None:
+    """Latency of each u(k): from the put of the meas(k) it answers (that generator's) to
+    u(k) reaching the plant's mailbox (it is applied from the plant's next step), in us."""
     import json
 
-    wanted = set(u_keys)
-    lat = [(recv - published_ns[tick]) / 1e3 for key, tick, recv in arrivals
-           if key in wanted and tick < len(published_ns)]
+    lat = [(recv - published_ns[key][tick]) / 1e3 for key, tick, recv in arrivals
+           if key in published_ns and tick < len(published_ns[key])]
     with open(path, "w") as fh:
-        json.dump({"what": "meas(k) published -> u(k) received by the plant", "unit": "us",
+        json.dump({"what": "a generator's meas(k) put -> its u(k) received by the plant",
+                   "unit": "us",
                    "samples": lat}, fh)
 
 

@@ -85,7 +85,8 @@ def test_two_lockstep_runs_record_identical_bytes(tmp_path):
 def test_realtime_run_completes_and_regulates(tmp_path):
     t0 = time.monotonic()
     res = eagc_run("five_bus", "--control", "eagc", "--clock", "realtime", "--speed", "1",
-                   "--duration", "10", "--out", str(tmp_path), "--quiet")
+                   "--duration", "10", "--out", str(tmp_path), "--quiet",
+                   "--latency-log", str(tmp_path / "latency.json"))
     wall = time.monotonic() - t0
     assert res.returncode == 0, res.stderr
     assert wall >= 10.0  # paced by the wall clock
@@ -94,6 +95,12 @@ def test_realtime_run_completes_and_regulates(tmp_path):
     assert s["samples"] >= 450
     # primary control alone would sit near -194 mHz; E-AGC has pulled it close to 0 by 10 s
     assert np.all(np.abs(df) < 10e-3)
+    # one latency per generator and tick, each from that generator's own meas(k): positive,
+    # and within the tick (the plant waits at most until it must integrate)
+    lat = np.array(json.loads((tmp_path / "latency.json").read_text())["samples"])
+    n_gens, n_ticks = load_case("five_bus").gens.n, 500
+    assert n_gens * (n_ticks - 5) <= len(lat) <= n_gens * (n_ticks + 1)
+    assert lat.min() > 0 and np.median(lat) < 20e3
 
 
 class _Lines:
