@@ -47,18 +47,24 @@ class PlantLogic:
 
     def local(self, k: int) -> list[Out]:
         """What the agents act on: each generator's meas, each area's tie measurement."""
-        sim, keys, t, ttl = self.sim, self.keys, k * self.tick, self.ttl
-        x = sim.x
-        gm = generator_measurements(sim.plant, x)
-        out = [Out(keys.meas(g), "meas", k, t, ttl, {"omega": gm.omega[i], "p_e": gm.p_e[i],
-                                                     "p_m": gm.p_m[i], "valve": gm.valve[i]})
-               for i, g in enumerate(self.gens)]
-        if self.per.sends_commands(k, self.control):
-            am = self._area_measurements(k)
-            out += [Out(keys.tie(a), "tie", k, t, self.tie_ttl,
-                        {"tie_export": am.tie_export[j], "freq": am.freq[j]})
-                    for j, a in enumerate(self.areas)]
-        return out
+        return self.generator_local(k) + self.area_local(k)
+
+    def generator_local(self, k: int) -> list[Out]:
+        """Each generator's meas of tick k (only its own unit's values)."""
+        keys, t, ttl = self.keys, k * self.tick, self.ttl
+        gm = generator_measurements(self.sim.plant, self.sim.x)
+        return [Out(keys.meas(g), "meas", k, t, ttl, {"omega": gm.omega[i], "p_e": gm.p_e[i],
+                                                      "p_m": gm.p_m[i], "valve": gm.valve[i]})
+                for i, g in enumerate(self.gens)]
+
+    def area_local(self, k: int) -> list[Out]:
+        """Each area's tie of tick k, at the ticks the area agents act (else none)."""
+        if not self.per.sends_commands(k, self.control):
+            return []
+        am = self._area_measurements(k)
+        return [Out(self.keys.tie(a), "tie", k, k * self.tick, self.tie_ttl,
+                    {"tie_export": am.tie_export[j], "freq": am.freq[j]})
+                for j, a in enumerate(self.areas)]
 
     def monitor(self, k: int) -> list[Out]:
         """Whole-plant monitoring values of tick k (computed while the agents work: the

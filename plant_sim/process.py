@@ -6,7 +6,9 @@ Lock-step: tick k+1 is computed only when every live generator agent's u(k) has 
 at the tick a faulted agent is restarted, the plant waits for it to be back. Real time:
 ticks are paced by the wall clock (``speed`` times faster); after publishing tick k the
 plant waits for the u(k) until it must integrate [t_k, t_k+1] to be on time, then applies
-the newest u of each generator, late or not. A generator whose u is stale falls back to primary control.
+the newest u of each generator, late or not, and only then publishes the areas' tie(k) and
+the grid: the generators have the cores first, and the areas act on this tick's z_c. A
+generator whose u is stale falls back to primary control.
 """
 
 from __future__ import annotations
@@ -71,7 +73,9 @@ def main(conf: RunConfig) -> int:
                 _sleep_until(wall0 + k * logic.tick / conf.speed)
             elif back := plan.restarting_at(k):
                 peers.wait_back(back)  # a restarted agent must hear tick k
-            outs = logic.local(k)
+            # real time: the areas' tie(k) once the u(k) are in (the generators have the
+            # cores first, and the areas then have this tick's z_c)
+            outs = logic.local(k) if conf.clock == "lockstep" else logic.generator_local(k)
             for o in outs:
                 if box.arrivals is not None and o.key in u_key_of:
                     published_ns[u_key_of[o.key]].append(time.time_ns())
@@ -92,6 +96,8 @@ def main(conf: RunConfig) -> int:
                     box.wait_for([(key, k) for key, _ in plan.live_needs(logic.needs(k))],
                                  start_by - time.monotonic())
                 box.drain()
+                for o in logic.area_local(k):
+                    out.send(o)
                 monitor(k)  # after the u(k) are in: the agents have the cores first
                 send_fates(box, out, k)
                 logic.apply({key: m for key in logic.u_keys if (m := box.latest(key))}, k)
