@@ -2,8 +2,9 @@
 
   * five_bus E-AGC lock-step, every process separate, 60 s: wall time, start-up, tick loop,
     with the monolithic run (``eagc simulate``'s vectorised loop) measured in the same run;
-  * real time at speed 1: latency from the plant publishing meas(k) to u(k) reaching it,
-    its distribution (percentiles, histogram figure docs/figures/latency_realtime.png);
+  * real time at speed 1, --repeat runs: latency from the put of a generator's meas(k) to
+    its u(k) reaching the plant, its distribution over all runs and each run's p50 and p99
+    (histogram figure docs/figures/latency_realtime.png);
   * the floor of both on this machine: a skeleton of a five_bus tick (one plant-like
     process, four agents that answer at once, a recorder-like subscriber), lock-step
     and paced at 20 ms, through the same transport, with nothing computed;
@@ -74,17 +75,24 @@ def monolithic(case_name: str, control: str, duration: float, repeat: int) -> fl
     return float(best)
 
 
-def realtime_latency(duration: float, figure: Path | None) -> dict:
-    """Real-time five_bus E-AGC at speed 1; the plant logs every u(k)'s latency."""
-    with tempfile.TemporaryDirectory() as d:
-        log = Path(d) / "latency.json"
-        subprocess.run([*EAGC, "run", "five_bus", "--control", "eagc", "--clock", "realtime",
-                        "--duration", str(duration), "--out", d, "--quiet", "--latency-log",
-                        str(log)], check=True)
-        lat = np.array(json.loads(log.read_text())["samples"])
+def realtime_latency(duration: float, repeat: int, figure: Path | None) -> dict:
+    """Real-time five_bus E-AGC at speed 1, ``repeat`` runs; the plant logs every u(k)'s
+    latency. The percentiles are of all runs' samples together, with each run's p50 and
+    p99 (the VM's wake-up latency wanders between runs)."""
+    runs = []
+    for _ in range(repeat):
+        with tempfile.TemporaryDirectory() as d:
+            log = Path(d) / "latency.json"
+            subprocess.run([*EAGC, "run", "five_bus", "--control", "eagc", "--clock",
+                            "realtime", "--duration", str(duration), "--out", d, "--quiet",
+                            "--latency-log", str(log)], check=True)
+            runs.append(np.array(json.loads(log.read_text())["samples"]))
+    lat = np.concatenate(runs)
     pct = {f"p{p}": round(float(np.percentile(lat, p)), 1) for p in (50, 90, 99, 99.9)}
-    out = {"samples": int(lat.size), "unit": "us", **pct, "max": round(float(lat.max()), 1),
-           "mean": round(float(lat.mean()), 1)}
+    out = {"samples": int(lat.size), "runs": repeat, "unit": "us", **pct,
+           "max": round(float(lat.max()), 1), "mean": round(float(lat.mean()), 1),
+           "runs_p50": [round(float(np.percentile(r, 50)), 1) for r in runs],
+           "runs_p99": [round(float(np.percentile(r, 99)), 1) for r in runs]}
     if figure is not None:
         import matplotlib
 
@@ -99,10 +107,10 @@ def realtime_latency(duration: float, figure: Path | None) -> dict:
             ax.axvline(out[p], color="k", ls=style, lw=1, label=f"{p} = {out[p]:.0f} µs")
         ax.axvline(1000, color="tab:green", ls=":", label="p50 target 1 ms")
         ax.axvline(5000, color="tab:red", ls=":", label="p99 target 5 ms")
-        ax.set_xlabel("meas(k) published → u(k) at the plant (µs)")
+        ax.set_xlabel("a generator's meas(k) put → its u(k) at the plant (µs)")
         ax.set_ylabel("messages")
-        ax.set_title(f"five_bus E-AGC, real time x1, {duration:g} s: {lat.size} u messages, "
-                     "9 processes, loopback", fontsize=9)
+        ax.set_title(f"five_bus E-AGC, real time x1, {repeat} runs of {duration:g} s: "
+                     f"{lat.size} u messages, 9 processes, loopback", fontsize=9)
         ax.legend(fontsize=8)
         fig.tight_layout()
         fig.savefig(figure, dpi=120)
@@ -328,7 +336,7 @@ def main() -> int:
     ls["ratio_per_tick_to_skeleton"] = round(ls["per_tick_ms"] / floor["per_tick_ms"], 2)
     res["five_bus_eagc_60s_lockstep"] = ls
     print(f"lock-step five_bus 60 s: {ls}", file=sys.stderr)
-    lat = realtime_latency(20.0, args.figure)
+    lat = realtime_latency(20.0, args.repeat, args.figure)
     base = bare_round_trip()
     lat["baseline_bare_round_trip"] = base
     lat["ratio_p50_to_bare_round_trip"] = round(lat["p50"] / base["p50"], 2)
