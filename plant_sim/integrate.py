@@ -16,7 +16,6 @@ from collections.abc import Callable
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from plant_sim.errors import ConvergenceError
 
@@ -92,7 +91,9 @@ class RadauStepper:
             real = np.linalg.inv(RADAU_GAMMA / h * eye - Jd)
             cplx = np.linalg.inv(RADAU_MU / h * eye - Jd)
             self._solvers = (real.__matmul__, cplx.__matmul__)
-        else:
+        else:  # imported here: small plants (and their processes' start-up) never need it
+            import scipy.sparse.linalg as spla
+
             eye = sp.identity(self.n, format="csc")
             J = sp.csc_matrix(J)
             self._solvers = (spla.splu(RADAU_GAMMA / h * eye - J).solve,

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from plant_sim.errors import PowerFlowError
 from topology.case import Case
@@ -40,6 +39,19 @@ def admittance_matrix(case: Case, in_service: np.ndarray | None = None) -> sp.cs
     vals = np.concatenate([ff, tt, ft, ft])[np.tile(on, 4)]
     Y = sp.coo_matrix((vals, (rows, cols)), shape=(nb, nb)).tocsr()
     return (Y + sp.diags(case.buses.shunt)).tocsr()
+
+
+DENSE_MAX_UNKNOWNS = 400  # Newton systems up to this size are solved dense
+
+
+def _solve(J: sp.spmatrix, rhs: np.ndarray) -> np.ndarray:
+    """J dx = rhs: dense for small systems (and without importing scipy.sparse.linalg, which
+    every plant process would pay for at start-up), sparse LU otherwise."""
+    if J.shape[0] <= DENSE_MAX_UNKNOWNS:
+        return np.linalg.solve(J.toarray(), rhs)
+    import scipy.sparse.linalg as spla
+
+    return spla.spsolve(J.tocsc(), rhs)
 
 
 def solve_power_flow(case: Case, tol: float = 1e-12, max_iter: int = 30) -> OperatingPoint:
@@ -80,7 +92,7 @@ def solve_power_flow(case: Case, tol: float = 1e-12, max_iter: int = 30) -> Oper
             [ds_dva[pvpq][:, pvpq].real, ds_dvm[pvpq][:, pq].real],
             [ds_dva[pq][:, pvpq].imag, ds_dvm[pq][:, pq].imag],
         ]).tocsc()
-        dx = spla.spsolve(J, -f)
+        dx = _solve(J, -f)
         va[pvpq] += dx[: len(pvpq)]
         vm[pq] += dx[len(pvpq):]
     else:
