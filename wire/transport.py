@@ -141,9 +141,10 @@ class Node:
         q = q if q is not None else queue.Queue()
 
         def on_sample(sample: zenoh.Sample) -> None:
+            recv_ns = time.time_ns()  # first: the arrival, not the unpacking
             att = sample.attachment
             q.put(Received(str(sample.key_expr), sample.payload.to_bytes(), timestamp_ns(sample),
-                           time.time_ns(), None if att is None else att.to_bytes()))
+                           recv_ns, None if att is None else att.to_bytes()))
 
         self._subs.append(self.session.declare_subscriber(key_expr, on_sample))
         return q
