@@ -108,17 +108,19 @@ def main(conf: RunConfig) -> int:
                 step_s = max(step_s, time.monotonic() - t0) if k > 2 else 1e-3
         out.end_of_stream(rejected_counts(box, inbox))
         if box.arrivals is not None:
-            _write_latencies(conf.latency_log, box.arrivals, published_ns)
+            _write_latencies(conf.latency_log, box.arrivals, published_ns, n_ticks)
     return 0
 
 
-def _write_latencies(path: str, arrivals, published_ns: dict[str, list[int]]) -> None:
-    """Latency of each u(k): from the put of the meas(k) it answers (that generator's) to
-    u(k) reaching the plant's mailbox (it is applied from the plant's next step), in us."""
+def _write_latencies(path: str, arrivals, published_ns: dict[str, list[int]],
+                     n_ticks: int) -> None:
+    """Latency of each u(k) the plant applies (k < n_ticks: nothing is integrated after the
+    last tick): from the put of the meas(k) it answers (that generator's) to u(k) reaching
+    the plant's mailbox (it is applied from the plant's next step), in us."""
     import json
 
     lat = [(recv - published_ns[key][tick]) / 1e3 for key, tick, recv in arrivals
-           if key in published_ns and tick < len(published_ns[key])]
+           if key in published_ns and tick < min(n_ticks, len(published_ns[key]))]
     with open(path, "w") as fh:
         json.dump({"what": "a generator's meas(k) put -> its u(k) received by the plant",
                    "unit": "us",

@@ -99,7 +99,7 @@ def test_realtime_run_completes_and_regulates(tmp_path):
     # and within the tick (the plant waits at most until it must integrate)
     lat = np.array(json.loads((tmp_path / "latency.json").read_text())["samples"])
     n_gens, n_ticks = load_case("five_bus").gens.n, 500
-    assert n_gens * (n_ticks - 5) <= len(lat) <= n_gens * (n_ticks + 1)
+    assert n_gens * (n_ticks - 5) <= len(lat) <= n_gens * n_ticks
     assert lat.min() > 0 and np.median(lat) < 20e3
 
 
