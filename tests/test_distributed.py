@@ -257,11 +257,12 @@ def test_ctrl_c_to_the_process_group_prints_no_traceback(tmp_path, when):
     out = _Lines(proc)
     out.wait_for(when, 60)
     os.killpg(proc.pid, signal.SIGINT)
-    assert proc.wait(30) == 130
+    code = proc.wait(30)
     time.sleep(0.3)
     text = "\n".join(line for _, line in out.lines)
+    assert code == 130, text
     assert "Traceback" not in text and "KeyboardInterrupt" not in text, text
-    assert not (tmp_path / "summary.json").exists()
+    assert not (tmp_path / "summary.json").exists(), text
 
 
 def test_after_the_recording_is_complete_a_late_nonzero_exit_still_fails_the_run(capsys):
