@@ -44,20 +44,23 @@ def _extrapolation() -> np.ndarray:
 RADAU_EXTRAPOLATE = _extrapolation()
 
 
+RADAU_A_INV = np.linalg.inv(RADAU_A)
+
+
 def _eigenbasis() -> tuple[np.ndarray, np.ndarray, float, complex]:
     """(T, T^-1, gamma, mu) with T^-1 A_rk^-1 T = [[gamma, 0, 0], [0, a, b], [0, -b, a]] and
     mu = a - i b: the real and the complex eigenvalue that decouple the stage equations."""
-    lam, vec = np.linalg.eig(np.linalg.inv(RADAU_A))
+    lam, vec = np.linalg.eig(RADAU_A_INV)
     real = int(np.argmin(np.abs(lam.imag)))
     cplx = int(np.argmax(lam.imag))
     T = np.stack([vec[:, real].real, vec[:, cplx].real, vec[:, cplx].imag], axis=1)
     T_inv = np.linalg.inv(T)
-    blocks = T_inv @ np.linalg.inv(RADAU_A) @ T
+    blocks = T_inv @ RADAU_A_INV @ T
     return T, T_inv, float(blocks[0, 0]), complex(blocks[1, 1], -blocks[1, 2])
 
 
 RADAU_T, RADAU_T_INV, RADAU_GAMMA, RADAU_MU = _eigenbasis()
-RADAU_A_INV = np.linalg.inv(RADAU_A)
+RADAU_STAGE_RESIDUAL = RADAU_A_INV.T @ RADAU_T_INV.T  # Z -> its part of the residual, times h
 
 Rhs = Callable[[float, np.ndarray, np.ndarray], np.ndarray]  # f(t, X (n,3), t_stages) -> (n,3)
 Jac = Callable[[float, np.ndarray], sp.spmatrix]
@@ -129,7 +132,7 @@ class RadauStepper:
         (I - h A kron J) dZ = -(Z - h F A^T), solved as (A^-1/h kron I - I kron J) dZ =
         F - Z A^-T / h in the eigenbasis of A^-1 (one real and one complex n x n solve)."""
         solve_real, solve_complex = self._solvers
-        R = F @ RADAU_T_INV.T - Z @ (RADAU_A_INV.T @ RADAU_T_INV.T / h)
+        R = F @ RADAU_T_INV.T - Z @ (RADAU_STAGE_RESIDUAL / h)
         dW = np.empty_like(Z)
         dW[:, 0] = solve_real(R[:, 0])
         w = solve_complex(R[:, 1] + 1j * R[:, 2])

@@ -75,10 +75,16 @@ class Plant:
     def n(self) -> int:
         return self.lay.n
 
+    @property
+    def dense(self) -> bool:
+        """Small enough for dense products and factors (scipy.sparse's per-call cost would
+        dominate)."""
+        return self.n <= DENSE_MAX_STATES
+
     @cached_property
     def linear(self) -> np.ndarray | sp.csr_matrix:
-        """A for products: dense for small plants (scipy.sparse's per-call cost dominates)."""
-        return self.A.toarray() if self.n <= DENSE_MAX_STATES else self.A
+        """A for products: dense for small plants."""
+        return self.A.toarray() if self.dense else self.A
 
     @cached_property
     def _rhs_constants(self) -> tuple[RhsConstants, RhsConstants]:
@@ -120,7 +126,7 @@ class Plant:
         plants (the other rows are zero)."""
         lay = self.lay
         rows = self.A_load_v[lay.iload_d.start:lay.iload_q.stop]
-        return rows.toarray() if self.n <= DENSE_MAX_STATES else rows.tocsr()
+        return rows.toarray() if self.dense else rows.tocsr()
 
 
 def build_plant(case: Case) -> tuple[Plant, np.ndarray]:
@@ -311,9 +317,7 @@ def rhs(p: Plant, x: np.ndarray, u: np.ndarray, load_scale: np.ndarray,
     dx[lay.valve] += du[:, None] if x.ndim == 2 else du
     # loads: voltage coupling times the load factor (eq. 2 with L, R scaled by 1/factor),
     # on the d and q rows at once (adjacent blocks)
-    ls = np.asarray(load_scale, float)
-    if x.ndim == 2 and ls.ndim == 1:
-        ls = ls[:, None]
+    ls = _like_states(load_scale, x)
     dx[k.iload] += np.concatenate([ls, ls]) * (p.load_rows_coupling @ x)
     # generator EMF and electrical power (the nonlinearity P_e = f_1 of eq. 1)
     dl = x[lay.delta]
@@ -323,15 +327,19 @@ def rhs(p: Plant, x: np.ndarray, u: np.ndarray, load_scale: np.ndarray,
     dx[k.ig] += k.kx_E2 * np.concatenate([cs, sn])
     # renewable current reference conj(S)/conj(v_f)
     if lay.n_res:
-        rs = np.asarray(res_scale, float)
-        if x.ndim == 2 and rs.ndim == 1:
-            rs = rs[:, None]
-        P = k.res_p * rs
+        P = k.res_p * _like_states(res_scale, x)
         vfd, vfq = x[lay.vf_d], x[lay.vf_q]
         gain = k.inv_tau_i / (vfd * vfd + vfq * vfq)
         dx[lay.ires_d] += (P * vfd + k.res_q * vfq) * gain
         dx[lay.ires_q] += (P * vfq - k.res_q * vfd) * gain
     return dx
+
+
+def _like_states(factor: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """A per-element factor shaped to multiply the state(s) x: one column per stage when x
+    stacks states and the factor is the same for all of them."""
+    f = np.asarray(factor, float)
+    return f[:, None] if x.ndim == 2 and f.ndim == 1 else f
 
 
 @dataclass(frozen=True)

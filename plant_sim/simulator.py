@@ -11,14 +11,7 @@ import numpy as np
 
 from plant_sim.disturbances import Disturbances, build_disturbances
 from plant_sim.integrate import RadauStepper
-from plant_sim.model import (
-    DENSE_MAX_STATES,
-    Plant,
-    build_plant,
-    jacobian,
-    rhs,
-    with_line_status,
-)
+from plant_sim.model import Plant, build_plant, jacobian, rhs, with_line_status
 from topology.case import Case
 
 
@@ -35,8 +28,7 @@ class PlantSimulator:
         self._u = np.zeros(case.gens.n)
         self._pending_trips = list(self.dist.line_trips)
         self._breaks = self.dist.breakpoints()
-        self.stepper = RadauStepper(self._rhs, self._jac, self.plant.n,
-                                    dense=self.plant.n <= DENSE_MAX_STATES)
+        self.stepper = RadauStepper(self._rhs, self._jac, self.plant.n, dense=self.plant.dense)
         self._scales_at = b""  # stage times of the disturbance factors held in _scales
         self._scales: tuple[np.ndarray, np.ndarray] = (np.empty(0), np.empty(0))
 
