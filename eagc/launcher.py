@@ -170,10 +170,7 @@ def _monitor(children: dict[str, Child], lq: queue.Queue, plant_tick, eq: queue.
                 if code == 0:  # ended normally without an end-of-stream (the recorder)
                     del vanished[who]
                     continue
-                print(f"eagc run: lost {who} at {t_ns / 1e9:.6f}", file=sys.stderr, flush=True)
-                print(f"eagc run: process {who} died (exit code {code})", file=sys.stderr,
-                      flush=True)
-                return 1
+                return _died(who, code, t_ns)
         for c in list(children.values()):
             code = c.proc.exitcode
             if code is None or c.name in ended:
@@ -190,12 +187,8 @@ def _monitor(children: dict[str, Child], lq: queue.Queue, plant_tick, eq: queue.
                     pending[c.name] = k_back
                 continue
             if code != 0:
-                seen_ns = vanished.get(c.name, time.time_ns())  # token loss, if that came first
-                print(f"eagc run: lost {c.name} at {seen_ns / 1e9:.6f}", file=sys.stderr,
-                      flush=True)
-                print(f"eagc run: process {c.name} died (exit code {code})", file=sys.stderr,
-                      flush=True)
-                return 1
+                # seen lost at its token's loss, if that came first
+                return _died(c.name, code, vanished.get(c.name, time.time_ns()))
         # done when all have ended, or (sooner) when the recorder has closed its complete
         # file: the others are then only closing their sessions (checked in _await_exits)
         if not pending and (len(ended) == len(children) or "recorder" in finished):
@@ -223,10 +216,17 @@ def _await_exits(children: dict[str, Child], faulted: set[str], grace_s: float =
                   "end", file=sys.stderr, flush=True)
             return 1
         if code != 0 and not (code == -signal.SIGKILL and c.name in faulted):
-            print(f"eagc run: process {c.name} died (exit code {code})", file=sys.stderr,
-                  flush=True)
-            return 1
+            return _died(c.name, code)
     return 0
+
+
+def _died(name: str, code: int | None, lost_ns: int | None = None) -> int:
+    """Report a process that died (when it was seen lost, if known) and its exit code;
+    the run's exit status 1."""
+    if lost_ns is not None:
+        print(f"eagc run: lost {name} at {lost_ns / 1e9:.6f}", file=sys.stderr, flush=True)
+    print(f"eagc run: process {name} died (exit code {code})", file=sys.stderr, flush=True)
+    return 1
 
 
 def _drain(q: queue.Queue, fn) -> None:
