@@ -28,7 +28,6 @@ __all__ = [
 ]
 
 
-
 @dataclass(frozen=True)
 class AgentParams:
     """What the generator and area agents hold (the coordinator adds the system layer)."""
