@@ -10,6 +10,7 @@ governor input is u_AGC = (r/K_t) v in pu speed, as eq. (1) expects it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,9 +43,17 @@ def initial_component_state(n: int) -> ComponentState:
     return ComponentState(z.copy(), z.copy(), z.copy())
 
 
+def saturate(x: PerGen, limit: float) -> PerGen:
+    """x clipped to [-limit, limit]; a float stays a float (an agent's hot path runs on
+    floats, where numpy's scalar calls cost more than the law itself)."""
+    if type(x) is float:
+        return min(max(x, -limit), limit)
+    return np.minimum(np.maximum(x, -limit), limit)
+
+
 def governor_input(prm: ComponentParams, v_total: PerGen) -> tuple[PerGen, PerGen]:
     """u_AGC = (r/K_t) v saturated at +-u_max; also returns the power actually commanded."""
-    u = np.minimum(np.maximum(prm.r / prm.K_t * v_total, -prm.u_max), prm.u_max)
+    u = saturate(prm.r / prm.K_t * v_total, prm.u_max)
     return u, prm.K_t / prm.r * u
 
 
@@ -62,9 +71,9 @@ def component_step(prm: ComponentParams, st: ComponentState, p_e: PerGen,
     Returns the new state and u_AGC (pu speed) to hold over [t_k, t_k+1).
     """
     dp = p_e - prm.p_ref
-    alpha = 1.0 - np.exp(-prm.period / prm.washout)  # exact ZOH discretisation of the low-pass
+    alpha = 1.0 - math.exp(-prm.period / prm.washout)  # exact ZOH discretisation of the low-pass
     highpass = dp - st.p_e_lowpass
-    v_c = prm.gain * highpass if local_control else np.zeros_like(dp)
+    v_c = prm.gain * highpass if local_control else 0.0 * dp
     z_c = st.z_c + prm.period * (st.v_applied - dp)
     u, v_applied = governor_input(prm, v_c + v_up)
     lowpass = st.p_e_lowpass + alpha * highpass

@@ -172,7 +172,7 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
     yield_cpu_to_control()  # after the set-up (the run waits for it), before the session
     try:
         with Node(conf.endpoint, conf.run_id, "recorder", auth_key=conf.auth_key) as node:
-            q = node.subscribe(f"eagc/{conf.run_id}/**")
+            q = node.subscribe(f"eagc/{conf.run_id}/**", sent_times=True)
             node.announce()
             drain_deadline = None
             while True:

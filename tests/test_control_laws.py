@@ -17,7 +17,12 @@ from agents.area import (
     area_params,
     area_step,
 )
-from agents.component import ComponentParams, component_step, initial_component_state
+from agents.component import (
+    ComponentParams,
+    ComponentState,
+    component_step,
+    initial_component_state,
+)
 from agents.lqr import integrator_lqr_gain
 from coordinator.system import system_params, system_step
 
@@ -132,3 +137,26 @@ def test_agc_pi_limit_and_anti_windup():
     assert abs(prm.ki * held) <= 0.05 + 1e-12  # integrator did not wind up past the limit
     st_, v = agc_step(prm, st_, tie_export=0.1, freq=1.0)  # reverse: leaves the limit at once
     assert v.sum() < 0.05
+
+
+@given(st.lists(st.tuples(st.floats(-0.5, 0.5), st.floats(-0.2, 0.2)), min_size=1, max_size=40),
+       st.booleans())
+def test_component_law_on_one_units_floats_equals_its_array_entry(steps, local):
+    """A generator agent runs the law on its own unit's floats, ``eagc simulate`` on arrays
+    over all units: the same numbers, bit for bit, saturated or not (u_max = 0.1 is hit)."""
+    prm = _comp(n=3, p_ref=np.array([0.2, 0.5, 0.8]), K_t=np.array([0.14, 0.2, 0.1]),
+                r=np.array([0.05, 0.04, 0.06]))
+    arrays = initial_component_state(3)
+    own = [(ComponentParams(float(prm.p_ref[i]), float(prm.K_t[i]), float(prm.r[i]),
+                            prm.period, prm.washout, prm.gain, prm.u_max),
+            ComponentState(0.0, 0.0, 0.0)) for i in range(3)]
+    for dp, v_up in steps:
+        p_e = prm.p_ref + dp * np.array([1.0, -0.5, 2.0])
+        arrays, u = component_step(prm, arrays, p_e, np.full(3, v_up), local_control=local)
+        for i, (p, s) in enumerate(own):
+            s, u_i = component_step(p, s, float(p_e[i]), v_up, local_control=local)
+            own[i] = (p, s)
+            assert type(u_i) is float
+            assert u_i == u[i]
+            assert (s.z_c, s.p_e_lowpass, s.v_applied) == (
+                arrays.z_c[i], arrays.p_e_lowpass[i], arrays.v_applied[i])

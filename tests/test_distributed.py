@@ -101,6 +101,10 @@ def test_realtime_run_completes_and_regulates(tmp_path):
     n_gens, n_ticks = load_case("five_bus").gens.n, 500
     assert n_gens * (n_ticks - 5) <= len(lat) <= n_gens * n_ticks
     assert lat.min() > 0 and np.median(lat) < 20e3
+    # the recording keeps each message's Zenoh timestamp from its sender (publish time),
+    # which precedes the recorder's receive time (log time)
+    in_flight = np.array([log - pub for _, _, log, pub, _ in iter_messages(tmp_path / "run.mcap")])
+    assert len(in_flight) > 5000 and in_flight.min() > 0 and np.median(in_flight) < 1e9
 
 
 class _Lines:

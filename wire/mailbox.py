@@ -62,6 +62,7 @@ class Mailbox:
         self._order = itertools.count()
         self.fates: list[tuple[str, Message, Fate]] = []
         self.arrivals: list[tuple[str, int, int]] | None = None  # (key, tick, receive ns)
+        self.by_tick = True  # file by (key, tick) too; a process reading only ``latest`` needs not
         self.lock = threading.Condition(threading.RLock())
         self._want: list[tuple[str, int]] | None = None  # what take_all waits for
         self.on_filed: Callable[[], None] | None = None
@@ -163,7 +164,8 @@ class Mailbox:
             self.rejected[OUTSIDE_WINDOW] += 1
             return
         self.received += 1  # deliveries so far (pump waits for this to change)
-        self._box[(key, msg.tick)] = msg
+        if self.by_tick:
+            self._box[(key, msg.tick)] = msg
         old = self._latest.get(key)
         if old is None or msg.tick >= old.tick:
             self._latest[key] = msg
@@ -173,6 +175,8 @@ class Mailbox:
         return self._latest_raw.get(key)
 
     def take_fates(self) -> list[tuple[str, Message, Fate]]:
+        if not self.fates:  # the common case, without the lock (fates are only ever added)
+            return []
         with self.lock:
             out, self.fates = self.fates, []
         return out

@@ -69,7 +69,7 @@ def timestamp_ns(sample: zenoh.Sample) -> int:
 class Received:
     key: str
     payload: bytes
-    sent_ns: int  # sender's Zenoh timestamp
+    sent_ns: int  # sender's Zenoh timestamp (0: not asked for, see Node.subscribe)
     recv_ns: int  # local receive time (time.time_ns)
     attachment: bytes | None = None  # the HMAC tag when the run is authenticated
 
@@ -136,14 +136,19 @@ class Node:
         self.sent += 1
 
     # receiving ------------------------------------------------------------------------
-    def subscribe(self, key_expr: str, q: queue.Queue | None = None) -> queue.Queue:
-        """Deliver every sample on ``key_expr`` into a queue of :class:`Received`."""
+    def subscribe(self, key_expr: str, q: queue.Queue | None = None,
+                  sent_times: bool = False) -> queue.Queue:
+        """Deliver every sample on ``key_expr`` into a queue of :class:`Received`; with
+        ``sent_times`` each carries its sender's timestamp (the recorder keeps it; a
+        control process does not unpack it on its hot path)."""
         q = q if q is not None else queue.Queue()
+        exact = None if "*" in key_expr or "$" in key_expr else key_expr  # one key: its name
 
         def on_sample(sample: zenoh.Sample) -> None:
             recv_ns = time.time_ns()  # first: the arrival, not the unpacking
             att = sample.attachment
-            q.put(Received(str(sample.key_expr), sample.payload.to_bytes(), timestamp_ns(sample),
+            q.put(Received(exact or str(sample.key_expr), sample.payload.to_bytes(),
+                           timestamp_ns(sample) if sent_times else 0,
                            recv_ns, None if att is None else att.to_bytes()))
 
         self._subs.append(self.session.declare_subscriber(key_expr, on_sample))
