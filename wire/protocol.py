@@ -164,11 +164,14 @@ def grid_area_values(tie_export: dict[str, float], freq: dict[str, float]) -> di
             **{grid_area_field("freq", a): v for a, v in freq.items()}}
 
 
+_FIELD_ORDER = {kind: tuple(spec.fields) for kind, spec in KINDS.items()}  # as encoded
+
+
 def encode(msg: Message) -> bytes:
     """msgpack bytes of a message (fields in a fixed order, floats as float64)."""
-    fields = list(KINDS[msg.kind].fields)
+    fields = _FIELD_ORDER[msg.kind]
     if (member := _MEMBER_FIELD.get(msg.kind)) is not None:
-        fields += sorted(f for f in msg.val if member(f))
+        fields = [*fields, *sorted(f for f in msg.val if member(f))]
     return msgpack.packb({
         "v": SCHEMA_VERSION, "kind": msg.kind, "from": msg.sender, "seq": int(msg.seq),
         "tick": int(msg.tick), "t": float(msg.t), "ttl": float(msg.ttl),

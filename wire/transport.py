@@ -143,10 +143,11 @@ class Node:
         control process does not unpack it on its hot path)."""
         q = q if q is not None else queue.Queue()
         exact = None if "*" in key_expr or "$" in key_expr else key_expr  # one key: its name
+        signed = self.auth_key is not None  # only an authenticating node reads the tags
 
         def on_sample(sample: zenoh.Sample) -> None:
             recv_ns = time.time_ns()  # first: the arrival, not the unpacking
-            att = sample.attachment
+            att = sample.attachment if signed else None
             q.put(Received(exact or str(sample.key_expr), sample.payload.to_bytes(),
                            timestamp_ns(sample) if sent_times else 0,
                            recv_ns, None if att is None else att.to_bytes()))
