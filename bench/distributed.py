@@ -98,16 +98,21 @@ def realtime_latency(duration: float, repeat: int, figure: Path | None) -> dict:
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+        from matplotlib.ticker import NullFormatter
 
         fig, ax = plt.subplots(figsize=(7, 3.6))
         bins = np.logspace(np.log10(max(lat.min(), 10.0)), np.log10(lat.max()), 60)
         ax.hist(lat, bins=bins, color="tab:blue")
         ax.set_xscale("log")
+        ticks = [t for t in (100, 200, 500, 1000, 2000, 5000, 10000, 20000, 50000, 100000)
+                 if bins[0] <= t <= bins[-1]]
+        ax.set_xticks(ticks, [f"{t / 1000:g}" for t in ticks])
+        ax.xaxis.set_minor_formatter(NullFormatter())
         for p, style in (("p50", "-"), ("p99", "--")):
-            ax.axvline(out[p], color="k", ls=style, lw=1, label=f"{p} = {out[p]:.0f} µs")
+            ax.axvline(out[p], color="k", ls=style, lw=1, label=f"{p} = {out[p] / 1000:.2f} ms")
         ax.axvline(1000, color="tab:green", ls=":", label="p50 target 1 ms")
         ax.axvline(5000, color="tab:red", ls=":", label="p99 target 5 ms")
-        ax.set_xlabel("a generator's meas(k) put → its u(k) at the plant (µs)")
+        ax.set_xlabel("a generator's meas(k) put → its u(k) at the plant (ms)")
         ax.set_ylabel("messages")
         ax.set_title(f"five_bus E-AGC, real time x1, {repeat} runs of {duration:g} s: "
                      f"{lat.size} u messages, 9 processes, loopback", fontsize=9)
