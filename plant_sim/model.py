@@ -101,23 +101,24 @@ class Plant:
         tie = np.flatnonzero(ln.tie)
         return tie, ln.f[tie], ln.t[tie]
 
+    def _area_incidence(self, areas: np.ndarray) -> np.ndarray:
+        """(area, element) 0/1 matrix of the area each element (bus, generator...) is in."""
+        return np.eye(self.case.n_areas)[:, areas]
+
     @cached_property
     def tie_from_area(self) -> np.ndarray:
         """(area, tie line) incidence of each tie line's from end."""
-        area = self.case.buses.area
-        return np.eye(self.case.n_areas)[:, area[self.tie_lines[1]]]
+        return self._area_incidence(self.case.buses.area[self.tie_lines[1]])
 
     @cached_property
     def tie_to_area(self) -> np.ndarray:
         """(area, tie line) incidence of each tie line's to end."""
-        area = self.case.buses.area
-        return np.eye(self.case.n_areas)[:, area[self.tie_lines[2]]]
+        return self._area_incidence(self.case.buses.area[self.tie_lines[2]])
 
     @cached_property
     def area_inertia_share(self) -> np.ndarray:
         """(area, generator) M_i / M_area: a row times omega is the area's COI speed."""
-        g = self.case.gens
-        member = np.eye(self.case.n_areas)[:, g.area]
+        member = self._area_incidence(self.case.gens.area)
         return member * self.M / (member @ self.M)[:, None]
 
     @cached_property

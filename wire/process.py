@@ -260,7 +260,6 @@ class RealtimeDriver(_CallbackDriver):
         self.logic, self.trigger, self.outbox = logic, trigger, outbox
         self.n_ticks, self.plant_eos, self.plan, self.start = n_ticks, plant_eos, plan, start
         self.inputs = logic.inputs()
-        self.kill = plan.kill_tick(outbox.node.process)
         self.k = start - 1
         box.by_tick = False  # only the newest of each input is read
 
@@ -269,8 +268,7 @@ class RealtimeDriver(_CallbackDriver):
         m = box.latest(self.trigger)
         if m is not None and m.tick > self.k:
             k = self.k = m.tick
-            if self.kill is not None and self.start <= self.kill <= k:
-                die()  # the process's clock reached its scheduled fault tick
+            realtime_fault(self.plan, self.outbox.node.process, k, self.start)
             if logic.needs(k) is not None:
                 box.now = m.t
                 msgs = {key: x for key in self.inputs if (x := box.latest(key))}
