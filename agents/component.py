@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -50,8 +51,9 @@ class ComponentParams:
                                self.anti_windup)
 
 
-@dataclass(frozen=True)
-class ComponentState:
+class ComponentState(NamedTuple):
+    """A unit's law state (a tuple: a generator agent makes one a tick)."""
+
     p_e_lowpass: PerGen  # low-pass of P_e - P_m^ref (the washout's memory), pu
     z_c: PerGen  # component interaction variable, pu*s (eq. 7)
     v_applied: PerGen  # power command applied over the last period, pu

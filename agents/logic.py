@@ -62,6 +62,7 @@ class GenLogic:
         self.v_up = 0.0
         self.cmd: Message | None = None  # last usable area command
         self.p_e = self.own.p_ref  # held when no measurement is usable
+        self._u_ttl, self._zc_ttl = periods.ttl(1), periods.ttl(periods.area)  # s
         self._resync_lowpass = False
 
     def resume(self, last_zc: Message | None) -> None:
@@ -87,14 +88,14 @@ class GenLogic:
         tick, per = self.per.tick, self.per
         self.cmd = msgs.get(self.cmd_key, self.cmd)
         supervised = self.cmd is not None and not stale(self.cmd, k * tick)
-        if supervised:
-            self.v_up = self.cmd.val["v_up"]
+        if supervised:  # a Python float: the agent's law runs on floats (agents.component)
+            self.v_up = float(self.cmd.val["v_up"])
         else:  # no usable command from the area: let the last one fade out
             self.v_up *= per.decay(1)
         if self.meas_key in msgs:
-            self.p_e = msgs[self.meas_key].val["p_e"]
+            self.p_e = float(msgs[self.meas_key].val["p_e"])
         if self._resync_lowpass:
-            self.state = dataclasses.replace(self.state, p_e_lowpass=self.p_e - self.own.p_ref)
+            self.state = self.state._replace(p_e_lowpass=self.p_e - self.own.p_ref)
             self._resync_lowpass = False
         before = self.state
         self.state, u = component_step(self.own, self.state, self.p_e, self.v_up,
@@ -102,10 +103,10 @@ class GenLogic:
         if not supervised and k > 0:
             # nobody acts on z_c while the area is gone: hold it (no wind-up to release
             # on the area's return); its last value is what the area knows
-            self.state = dataclasses.replace(self.state, z_c=before.z_c)
-        out = [Out(self.u_key, "u", k, k * tick, per.ttl(1), {"u": float(u)})]
+            self.state = self.state._replace(z_c=before.z_c)
+        out = [Out(self.u_key, "u", k, k * tick, self._u_ttl, {"u": float(u)})]
         if per.is_area_tick(k):  # the area reads z_c at its own period only
-            out.append(Out(self.zc_key, "zc", k, k * tick, per.ttl(per.area),
+            out.append(Out(self.zc_key, "zc", k, k * tick, self._zc_ttl,
                            {"z_c": float(self.state.z_c),
                             "v_applied": float(self.state.v_applied),
                             "limited": float(self.state.limited)}))
@@ -222,7 +223,7 @@ class AreaLogic:
         if self.base == "agc" and per.is_agc_tick(k):
             self.agc_st, self.v_up = agc_step(agc, self.agc_st, tie_export, freq,
                                               self.limited.copy())
-        for j, key in enumerate(self.cmd_keys):
-            out.append(Out(key, "cmd", k, now, per.ttl(per.area),
-                           {"v_up": self.v_up[j]}))
+        ttl = per.ttl(per.area)
+        for key, v_up in zip(self.cmd_keys, np.asarray(self.v_up, float).tolist(), strict=True):
+            out.append(Out(key, "cmd", k, now, ttl, {"v_up": v_up}))
         return out

@@ -16,6 +16,34 @@ def save_figure(fig, path: Path) -> None:
         fig.savefig(tmp, dpi=110)
 
 
+ENVELOPE_POINTS = 4000  # a line of more samples is drawn as this many buckets' min and max
+
+
+def envelope(t: np.ndarray, y: np.ndarray, buckets: int = ENVELOPE_POINTS
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) to draw for a long series: each of ``buckets`` equal runs of samples as its
+    minimum and maximum, in time order within the run (a 1100-pixel-wide figure shows
+    nothing more; every extreme, a nadir included, is kept). Short series come back as
+    they are; NaN samples (gaps: nothing was sent) stay gaps where a whole run is NaN."""
+    n = len(t)
+    if n <= 2 * buckets:
+        return t, y
+    per = n // buckets
+    m = per * buckets
+    yb = y[:m].reshape(buckets, per)
+    tb = t[:m].reshape(buckets, per)
+    with np.errstate(invalid="ignore"):
+        gone = np.isnan(yb).all(axis=1)
+        lo = np.where(gone, 0, np.nanargmin(np.where(np.isnan(yb), np.inf, yb), axis=1))
+        hi = np.where(gone, 0, np.nanargmax(np.where(np.isnan(yb), -np.inf, yb), axis=1))
+    first, second = np.minimum(lo, hi), np.maximum(lo, hi)  # in time order
+    rows = np.arange(buckets)
+    tt = np.stack([tb[rows, first], tb[rows, second]], axis=1).ravel()
+    yy = np.stack([yb[rows, first], yb[rows, second]], axis=1).ravel()
+    yy[np.repeat(gone, 2)] = np.nan
+    return np.concatenate([tt, t[m:]]), np.concatenate([yy, y[m:]])
+
+
 def plot_run(traj: dict[str, np.ndarray], path: Path, *, title: str, f_base_hz: float,
              s_base_mva: float, gen_ids: list[Any], area_ids: list[Any],
              faults: tuple = ()) -> Path:
@@ -28,15 +56,19 @@ def plot_run(traj: dict[str, np.ndarray], path: Path, *, title: str, f_base_hz: 
 
     t = traj["t"]
     fig, ax = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+
+    def line(axis, y, *fmt, **kw):  # a long run is drawn as its envelope
+        axis.plot(*envelope(t, y), *fmt, **kw)
+
     for i, g in enumerate(gen_ids):
-        ax[0, 0].plot(t, (traj["omega"][:, i] - 1) * f_base_hz * 1e3, lw=0.8, label=f"{g}")
-        ax[1, 1].plot(t, traj["v_cmd"][:, i] * s_base_mva, lw=0.8, label=f"{g}")
+        line(ax[0, 0], (traj["omega"][:, i] - 1) * f_base_hz * 1e3, lw=0.8, label=f"{g}")
+        line(ax[1, 1], traj["v_cmd"][:, i] * s_base_mva, lw=0.8, label=f"{g}")
     tie0 = traj["tie_export"][0]
     for a, aid in enumerate(area_ids):
-        ax[0, 1].plot(t, (traj["tie_export"][:, a] - tie0[a]) * s_base_mva, lw=0.8,
-                      label=f"area {aid}")
-        ax[1, 0].plot(t, traj["z_r"][:, a], lw=0.8, label=f"z_r area {aid}")
-    ax[1, 0].plot(t, traj["z_s"], "k", lw=1.0, label="z_s")
+        line(ax[0, 1], (traj["tie_export"][:, a] - tie0[a]) * s_base_mva, lw=0.8,
+             label=f"area {aid}")
+        line(ax[1, 0], traj["z_r"][:, a], lw=0.8, label=f"z_r area {aid}")
+    line(ax[1, 0], traj["z_s"], "k", lw=1.0, label="z_s")
     ax[0, 0].set_ylabel("frequency deviation (mHz)")
     ax[0, 1].set_ylabel("tie-line export deviation (MW)")
     ax[1, 0].set_ylabel("interaction variable (pu·s)")

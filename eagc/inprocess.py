@@ -24,6 +24,8 @@ from plant_sim.logic import PlantLogic
 from plant_sim.measure import operating_point
 from recordings.mcapio import McapSink
 from recordings.recorder import describe, git_commit, package_version
+from recordings.report import RunSummarizer
+from recordings.writer import WriterProcess
 from topology.case import Case
 from topology.delay_budget import with_delay_rules
 from topology.load import resolve_scenario, with_control_mode
@@ -37,12 +39,17 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
                       run_id: str = "simulate", scenario: str | None = None,
                       progress: Callable[[float, float], None] | None = None,
                       impairments: tuple = (), seed: int | None = None,
-                      observe: Callable[[str, Message], None] | None = None) -> float:
+                      observe: Callable[[str, Message], None] | None = None,
+                      summarizer: RunSummarizer | None = None) -> float:
     """Run the case with every layer's logic in this process; write ``path``. Returns wall s.
 
     ``impairments`` (rule tables) are added to the scenario's; ``seed`` replaces its seed.
-    ``observe(key, message)`` sees every message as it is recorded, in the file's order
-    (``eagc simulate`` builds its summary from them without reading the file back).
+    ``observe(key, message)`` sees every message as it is recorded, in the file's order.
+    With ``summarizer`` the file is written by a writer process of its own
+    (recordings.writer.WriterProcess), which decodes every recorded message and feeds it to
+    ``summarizer`` in the file's order, on the second core; ``summarizer`` holds the run's
+    summary on return (``eagc simulate`` builds its summary so, without reading the file
+    back).
     """
     wall0 = time.perf_counter()
     case = with_control_mode(case, control)
@@ -76,7 +83,9 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
         for key in logic.inputs():
             receivers.setdefault(key, []).append(name)
     held: dict[str, dict[str, Message]] = {name: {} for name in names}  # last received, per key
-    sink = McapSink(path, library=f"eagc {package_version()}")
+    library = f"eagc {package_version()}"
+    sink = McapSink(path, library=library) if summarizer is None else WriterProcess(
+        path, library, summarizer)
     sink.metadata("run", {"run_id": run_id, "case": case.name, "control": control,
                           "clock": "in-process", "speed": "", "duration_s": str(duration),
                           "eagc_version": package_version(), "git_commit": git_commit(),
@@ -84,21 +93,31 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
                           "scenario_file": Path(scenario).name if scenario else ""})
     describe(sink, case, scenario, {"rules": list(rules)}, seed)
 
+    faulty = bool(plan.ticks)  # without faults nobody is ever down, nobody restarts
+    write, receivers_of = sink.write, receivers.get
+
     def emit(sender: str, outs: list[Out]) -> None:
+        if not outs:
+            return
+        number = numbers[sender].message
+        now = time.time_ns()  # one wall-clock stamp per batch a process sends
         for out in outs:
-            msg = numbers[sender].message(out)
-            now = time.time_ns()
-            sink.write(out.key, encode(msg), now, now, msg.seq)
+            msg = number(out)
+            write(out.key, encode(msg), now, now, msg.seq)
             if observe is not None:
                 observe(out.key, msg)
             inbox[(out.key, msg.tick)] = msg
-            for r in receivers.get(out.key, ()):
-                if not plan.down(r, msg.tick):
-                    held[r][out.key] = msg
+            if faulty:  # held for a restarted process's re-synchronisation
+                for r in receivers_of(out.key, ()):
+                    if not plan.down(r, msg.tick):
+                        held[r][out.key] = msg
 
     def inputs_of(name: str, logic, need, k: int):
         physical = {key: inbox.pop((key, t)) for key, t in plan.live_needs(need, start[name])}
-        msgs, fates = receive(inboxes[name], physical, logic.inputs(), k,
+        box = inboxes[name]
+        if box is None:  # no impairment: what arrived is what is used
+            return physical
+        msgs, fates = receive(box, physical, logic.inputs(), k,
                               lambda key: keys.fate(name, key))
         emit(name, fates)
         return msgs
@@ -127,9 +146,9 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
             for name in plan.restarting_at(k):
                 restart(name, k)
             emit("plant", plant.measure(k))
-            for name in list(agents):
-                if not plan.down(name, k):
-                    run(name, agents[name], k)
+            for name, logic in list(agents.items()):
+                if not (faulty and plan.down(name, k)):
+                    run(name, logic, k)
             plant.apply(inputs_of("plant", plant, plant.needs(k), k), k)
             if k % per.system == 0:  # measurements nobody consumes (none is needed so old)
                 for key in [key for key in inbox if key[1] <= k - 2 * per.system]:
@@ -152,5 +171,7 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
             if observe is not None:
                 observe(key, msg)
     finally:
-        sink.close()
+        fed = sink.close()
+    if summarizer is not None and fed is not None:
+        summarizer.take(fed)
     return time.perf_counter() - wall0

@@ -16,7 +16,7 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -26,6 +26,7 @@ from coordinator.system import system_step
 from eagc.controllers import CONTROL_MODES, ControllerSet, build_controllers
 from plant_sim.energy import energy_balance
 from plant_sim.measure import area_measurements, generator_measurements, load_powers, res_powers
+from plant_sim.phasor import is_phasor
 from plant_sim.simulator import PlantSimulator
 from plant_sim.turbine import limit_status
 from topology.case import Case
@@ -111,7 +112,7 @@ def simulate(case: Case, control: str, duration: float | None = None,
 
     comp = initial_component_state(ng)
     if initial_z_c is not None:
-        comp = replace(comp, z_c=np.asarray(initial_z_c, float).copy())
+        comp = comp._replace(z_c=np.asarray(initial_z_c, float).copy())
     v_up = np.zeros(ng)
     areas = [AreaState(0.0, 0.0) for _ in range(na)]
     agcs = [AgcState(0.0, 0.0) for _ in range(na)]
@@ -173,9 +174,10 @@ def _record(tr: Trajectory, sim: PlantSimulator, t, gm, am, u, v, z_c, z_r, z_s,
     tr.ace.append(ace.copy())
     tr.load_p.append(float(np.sum(load_powers(sim.plant, sim.x))))
     tr.res_p.append(float(np.sum(res_powers(sim.plant, sim.x))))
-    # derivative at t_k with the inputs held from t_k
-    dx = sim.derivative(u)
-    tr.energy_residual.append(energy_balance(sim.plant, sim.x, dx).residual)
-    held = limit_status(sim.plant.gov, sim.plant.lay, sim.x, dx)
+    # the network's rows of dx/dt at t_k, as the plant process takes them (plant_sim.logic)
+    net = None if is_phasor(sim.case) else sim.network_derivative(u)
+    tr.energy_residual.append(energy_balance(sim.plant, sim.x, net, gm.p_e).residual)
+    # derivative at t_k with the inputs held from t_k: which governor limit holds
+    held = limit_status(sim.plant.gov, sim.plant.lay, sim.x, sim.derivative(u))
     tr.p_m_limit.append(held["p_m_limit"])
     tr.ramp_limit.append(held["ramp_limit"])

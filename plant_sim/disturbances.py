@@ -8,7 +8,7 @@ the old value and the next one the new value (the integrator splits steps there)
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -25,19 +25,34 @@ class Disturbances:
     res_tables: tuple[tuple[np.ndarray, np.ndarray], ...]  # per RES: (t, multiplier), linear
     line_trips: tuple[tuple[float, int], ...]  # (t, line index), sorted
     res_kinks: tuple[float, ...] = ()  # times where a RES profile steps or changes slope
+    # per load event: it scales every load, each once (derived)
+    load_event_every: tuple[bool, ...] = field(init=False)
+
+    def __post_init__(self) -> None:
+        every = tuple(len(ev.targets) == self.n_load
+                      and np.array_equal(np.sort(ev.targets), np.arange(self.n_load))
+                      for ev in self.load_events)
+        object.__setattr__(self, "load_event_every", every)
 
     def load_scale(self, ts: np.ndarray) -> np.ndarray:
-        """Factor on each load's admittance at times ts: shape (n_load, len(ts))."""
+        """Factor on each load's admittance at times ts: shape (n_load, len(ts)).
+
+        The factors of an event at the (few) stage times are Python floats, the same IEEE
+        operations as elementwise numpy on them: this runs on every integrator step."""
         ts = np.atleast_1d(ts)
         out = np.ones((self.n_load, len(ts)))
-        for ev in self.load_events:
+        times = ts.tolist()
+        for ev, every in zip(self.load_events, self.load_event_every, strict=True):
             if ev.kind == "load_step":
-                f = np.where(ts > ev.t, ev.value, 1.0)
+                f = [ev.value if t > ev.t else 1.0 for t in times]
             else:  # load_ramp: 1 at t, value at t_end
                 span = max(ev.t_end - ev.t, 1e-12)
-                w = np.clip((ts - ev.t) / span, 0.0, 1.0)
-                f = 1.0 + w * (ev.value - 1.0)
-            out[ev.targets] *= f
+                f = [1.0 + min(max((t - ev.t) / span, 0.0), 1.0) * (ev.value - 1.0)
+                     for t in times]
+            if every:  # the event scales every load: no gather
+                out *= f
+            else:
+                out[ev.targets] *= f
         return out
 
     def res_scale(self, ts: np.ndarray) -> np.ndarray:

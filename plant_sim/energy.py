@@ -30,22 +30,32 @@ class EnergyBalance:
         return self.generation + self.res - self.loads - self.losses - self.stored_rate
 
 
-def energy_balance(p: Plant, x: np.ndarray, dx: np.ndarray) -> EnergyBalance:
-    """Energy balance at state x with derivative dx = rhs(x)."""
-    lay, w0, ln, on = p.lay, p.omega0, p.case.lines, p.line_on
+def _weights(p: Plant) -> tuple[np.ndarray, np.ndarray]:
+    """Per-state weights (losses on |z|^2, stored energy rate on x * dx) of plant p: r_a,
+    line r and bus g on the squares; x_d, line x and bus b over omega_0 on the rates (lines
+    out of service weigh 0). Computed once per plant (a line trip makes a new plant)."""
+    cache = p.__dict__.get("_energy_weights")
+    if cache is None:
+        lay, ln, on = p.lay, p.case.lines, p.line_on.astype(float)
+        loss, store = np.zeros(lay.n), np.zeros(lay.n)
+        for rows in (lay.ig_d, lay.ig_q):
+            loss[rows], store[rows] = p.r_a, p.x_d
+        for rows in (lay.il_d, lay.il_q):
+            loss[rows], store[rows] = ln.r * on, ln.x * on
+        for rows in (lay.v_d, lay.v_q):
+            loss[rows], store[rows] = p.bus_g, p.bus_b
+        cache = p.__dict__["_energy_weights"] = (loss, store / p.omega0)
+    return cache
 
-    def sq(d: slice, q: slice, mask: np.ndarray | float = 1.0) -> np.ndarray:  # |z|^2
-        zd, zq = x[d] * mask, x[q] * mask
-        return zd * zd + zq * zq
 
-    def rate(d: slice, q: slice, mask: np.ndarray | float = 1.0) -> np.ndarray:
-        # Re(conj(z) dz/dt) = d/dt |z|^2 / 2
-        return (x[d] * dx[d] + x[q] * dx[q]) * mask
-
-    losses = (p.r_a @ sq(lay.ig_d, lay.ig_q) + ln.r @ sq(lay.il_d, lay.il_q, on)
-              + p.bus_g @ sq(lay.v_d, lay.v_q))
-    stored = 0.0 if is_phasor(p.case) else (  # the phasor network stores no field energy
-        p.x_d @ rate(lay.ig_d, lay.ig_q) + ln.x @ rate(lay.il_d, lay.il_q, on)
-        + p.bus_b @ rate(lay.v_d, lay.v_q)) / w0
-    return EnergyBalance(float(electrical_power(p, x).sum()), float(res_powers(p, x).sum()),
+def energy_balance(p: Plant, x: np.ndarray, dx: np.ndarray | None,
+                   p_e: np.ndarray | None = None) -> EnergyBalance:
+    """Energy balance at state x with derivative dx = rhs(x) (None for the phasor network,
+    which stores nothing: its balance needs no derivative); ``p_e``: the generators'
+    electrical power at x when the caller has it (plant_sim.model.electrical_power)."""
+    loss_w, store_w = _weights(p)
+    losses = loss_w @ (x * x)
+    stored = 0.0 if is_phasor(p.case) else store_w @ (x * dx)
+    generation = electrical_power(p, x) if p_e is None else p_e
+    return EnergyBalance(float(generation.sum()), float(res_powers(p, x).sum()),
                          float(load_powers(p, x).sum()), float(losses), float(stored))

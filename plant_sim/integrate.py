@@ -51,6 +51,7 @@ RADAU_EXTRAPOLATE = _extrapolation()
 
 
 RADAU_A_INV = np.linalg.inv(RADAU_A)
+RADAU_C_INSIDE = np.minimum(RADAU_C, 1.0 - 1e-9)  # the last node kept inside (t, t + h)
 
 
 def _eigenbasis() -> tuple[np.ndarray, np.ndarray, float, complex]:
@@ -124,6 +125,15 @@ class RadauStepper:
         self._slow_steps = 0  # consecutive steps that needed refresh_iterations or more
         self.stats = {"steps": 0, "newton_iterations": 0, "factorisations": 0, "rhs_calls": 0}
 
+    def end_derivative(self) -> np.ndarray | None:
+        """dx/dt at the end of the last step, from its stages: the collocation polynomial's
+        slope at its last node (c_3 = 1, the step's end), sum_j (A^-1)_3j Z_j / h, equal to
+        f(x(t + h)) to the Newton tolerance. None when no step is held (none taken yet, or
+        forgotten after an event)."""
+        if self._z_prev is None:
+            return None
+        return self._z_prev @ (RADAU_A_INV[2] / self._z_h)
+
     def invalidate(self) -> None:
         """Forget the factorisation and predictor (after a change of structure or inputs)."""
         self._solvers = None
@@ -192,7 +202,7 @@ class RadauStepper:
         n = self.n
         # stage times, kept strictly inside (t, t + h): inputs that step at a step boundary
         # are seen on the correct side whatever the rounding of t + h
-        ts = t + np.minimum(RADAU_C, 1.0 - 1e-9) * h
+        ts = t + RADAU_C_INSIDE * h
         if self._z_prev is not None and self._z_prev.shape == (n, 3):
             # predictor: the last step's collocation polynomial, extrapolated (same h)
             Z = self._z_prev @ RADAU_EXTRAPOLATE.T - self._z_prev[:, 2:3]
@@ -226,7 +236,7 @@ class RadauStepper:
                 self._slow_steps = self._slow_steps + 1 if slow else 0
                 if self._slow_steps >= REFRESH_SLOW_STEPS and self._factor_age > 1:
                     self._stale = True  # a Jacobian from before these steps slows Newton down
-                self._z_prev = Z
+                self._z_prev, self._z_h = Z, h
                 self._eta = max(eta, 1e-2) ** 0.8
                 return x + Z[:, 2]
             prev = err

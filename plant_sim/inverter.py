@@ -19,6 +19,7 @@ Functions accept one state (n,) or stacked stages (n, k).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -40,9 +41,10 @@ class InverterModel:
     fw_gain: np.ndarray  # pu power per pu frequency
     fw_tau: np.ndarray  # s
 
-    @property
+    @cached_property
     def active(self) -> bool:
-        """Whether any RES has a finite limit or a frequency-watt response."""
+        """Whether any RES has a finite limit or a frequency-watt response (asked by every
+        rhs call: computed once)."""
         return bool(len(self.fw) or np.isfinite(self.i_max).any())
 
     @staticmethod

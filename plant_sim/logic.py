@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 
 from plant_sim.energy import energy_balance
-from plant_sim.measure import AreaMeasurement, area_measurements, generator_measurements
+from plant_sim.measure import (
+    AreaMeasurement,
+    GeneratorMeasurement,
+    area_measurements,
+    generator_measurements,
+)
+from plant_sim.phasor import is_phasor
 from plant_sim.simulator import PlantSimulator
 from topology.case import Case
 from topology.periods import periods_of
@@ -38,6 +44,7 @@ class PlantLogic:
         self.u = np.zeros(len(self.gens))
         self.u_msg: list[Message | None] = [None] * len(self.gens)
         self._areas_at: tuple[int, AreaMeasurement] | None = None  # (tick, its measurement)
+        self._gens_at: tuple[int, GeneratorMeasurement] | None = None
 
     def inputs(self) -> list[str]:
         return list(self.u_keys)
@@ -53,7 +60,7 @@ class PlantLogic:
     def generator_local(self, k: int) -> list[Out]:
         """Each generator's meas of tick k (only its own unit's values)."""
         t, ttl = k * self.tick, self.ttl
-        gm = generator_measurements(self.sim.plant, self.sim.x)
+        gm = self._generator_measurements(k)
         # as Python floats (the values a receiver decodes), zipped: no per-unit array indexing
         return [Out(key, "meas", k, t, ttl, {"omega": w, "p_e": pe, "p_m": pm, "valve": a})
                 for key, w, pe, pm, a in zip(self.meas_keys, gm.omega.tolist(), gm.p_e.tolist(),
@@ -72,12 +79,20 @@ class PlantLogic:
         """Whole-plant monitoring values of tick k (computed while the agents work: the
         network energy balance does not depend on u)."""
         sim, x = self.sim, self.sim.x
-        eb = energy_balance(sim.plant, x, sim.derivative(self.u))
+        # the network's rows of dx/dt (the phasor network stores nothing: none needed)
+        dx = None if is_phasor(sim.case) else sim.network_derivative(self.u)
+        eb = energy_balance(sim.plant, x, dx, self._generator_measurements(k).p_e)
         am = self._area_measurements(k)
         return [Out(self.keys.grid(), "grid", k, k * self.tick, self.ttl, {
             "load_p": eb.loads, "res_p": eb.res, "energy_residual": eb.residual,
             **grid_area_values(dict(zip(self.areas, am.tie_export, strict=True)),
                                dict(zip(self.areas, am.freq, strict=True)))})]
+
+    def _generator_measurements(self, k: int) -> GeneratorMeasurement:
+        """The generators' measurement at tick k (x(t_k)), computed once for meas and grid."""
+        if self._gens_at is None or self._gens_at[0] != k:
+            self._gens_at = (k, generator_measurements(self.sim.plant, self.sim.x))
+        return self._gens_at[1]
 
     def _area_measurements(self, k: int) -> AreaMeasurement:
         """The areas' measurement at tick k (x(t_k)), computed once for tie and grid."""

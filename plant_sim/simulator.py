@@ -7,6 +7,8 @@ process of the distributed runtime.
 
 from __future__ import annotations
 
+import bisect
+
 import numpy as np
 
 from plant_sim.disturbances import Disturbances, build_disturbances
@@ -30,7 +32,7 @@ class PlantSimulator:
         self.substeps = int(substeps or case.control["plant_substeps"])
         self._u = np.zeros(case.gens.n)
         self._pending_trips = list(self.dist.line_trips)
-        self._breaks = self.dist.breakpoints()
+        self._break_list = self.dist.breakpoints().tolist()  # sorted
         mass = mass_diagonal(self.plant)  # phasor network: M singular (plant_sim.phasor)
         self.stepper = RadauStepper(
             self._rhs, self._jac, self.plant.n, dense=self.plant.dense, mass=mass,
@@ -75,11 +77,14 @@ class PlantSimulator:
         self._u = np.asarray(u, float).copy()
         t_end = self.t + period
         h = period / self.substeps
-        grid = self.t + h * np.arange(1, self.substeps + 1)
-        grid[-1] = t_end
-        inside = self._breaks[(self._breaks > self.t + 1e-12) & (self._breaks < t_end - 1e-12)]
-        if len(inside):
-            grid = np.unique(np.concatenate([grid, inside]))
+        # the step ends (floats: t + h i, the last exactly t_end), and the input breakpoints
+        # strictly inside the period, where a step must end too
+        grid = [self.t + h * i for i in range(1, self.substeps)] + [t_end]
+        lo = bisect.bisect_right(self._break_list, self.t + 1e-12)
+        hi = bisect.bisect_left(self._break_list, t_end - 1e-12)
+        inside = self._break_list[lo:hi]
+        if inside:
+            grid = sorted(set(grid) | set(inside))
             self.stepper.invalidate()
         for t_next in grid:
             self._apply_trips(self.t)
@@ -88,7 +93,7 @@ class PlantSimulator:
                 continue
             self.x = self.stepper.step(self.t, self.x, hk)
             self.t = float(t_next)
-            if any(abs(self.t - b) < 1e-12 for b in inside):
+            if inside and any(abs(self.t - b) < 1e-12 for b in inside):
                 self.stepper.invalidate()
         self.t = t_end
         self._apply_trips(self.t)
@@ -109,6 +114,16 @@ class PlantSimulator:
                                             self.dist.load_scale(tm)[:, 0],
                                             self.dist.res_scale(tm)[:, 0])
             self.stepper.invalidate()
+
+    def network_derivative(self, u: np.ndarray) -> np.ndarray:
+        """dx/dt at the current state for the energy balance, whose stored-energy rate reads
+        only the network's rows (i_G, line currents, bus voltages): functions of x alone, not
+        of u, the load factors or the RES profile, so the last step's end slope
+        (RadauStepper.end_derivative, to the Newton tolerance) is theirs at t and costs no
+        rhs evaluation. Other rows may be one side of a step in u or a load factor. Without a
+        step to read (the start, after a line trip) it is ``derivative(u)``."""
+        dx = self.stepper.end_derivative()
+        return self.derivative(u) if dx is None else dx
 
     def derivative(self, u: np.ndarray) -> np.ndarray:
         """dx/dt at the current state with governor inputs u (for energy accounting)."""

@@ -216,7 +216,7 @@ def _clip_in_place(dx: np.ndarray, x: np.ndarray, bounds: tuple) -> None:
     if up is not None:
         np.maximum(lo, neg_down, out=lo)
         np.minimum(hi, up, out=hi)
-    np.clip(dx, lo, hi, out=dx)
+    np.minimum(np.maximum(dx, lo, out=dx), hi, out=dx)  # np.clip's definition, without its wrapper
 
 
 def add_nonlinear(gv: Governors, lay: Layout, x: np.ndarray, u: np.ndarray,

@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import struct
 import tomllib
-from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,7 +41,6 @@ class McapSink:
                                                    json.dumps(json_schema(k)).encode())
                          for k in KINDS}
         self._channels: dict[str, int] = {}
-        self.count: Counter[str] = Counter()
 
     def channel(self, key: str) -> int:
         ch = self._channels.get(key)
@@ -56,8 +54,9 @@ class McapSink:
         return ch
 
     def write(self, key: str, data: bytes, recv_ns: int, sent_ns: int, seq: int) -> None:
-        self.w.add_message(self.channel(key), recv_ns, data, sent_ns or recv_ns, seq)
-        self.count[key] += 1
+        ch = self._channels.get(key)
+        self.w.add_message(self.channel(key) if ch is None else ch, recv_ns, data,
+                           sent_ns or recv_ns, seq)
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
         self.w.add_metadata(name, data)

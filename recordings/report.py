@@ -189,9 +189,15 @@ class RunSummarizer:
         self.traj.add(key, msg)
         self.accounting.add(key, msg)
 
-    def summary(self) -> dict[str, Any]:
-        return _summary(self.case, self.control, self.duration_s, self.traj.arrays(),
-                        self.accounting, self.degraded)
+    def take(self, other: RunSummarizer) -> None:
+        """Hold what ``other`` was fed (a copy of this one fed in another process)."""
+        self.traj, self.accounting = other.traj, other.accounting
+
+    def summary(self, traj: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
+        """The summary; ``traj``: the builder's arrays when the caller has them already."""
+        return _summary(self.case, self.control, self.duration_s,
+                        self.traj.arrays() if traj is None else traj, self.accounting,
+                        self.degraded)
 
 
 def _summary(case: Case, control: str, duration_s: float, traj: dict[str, np.ndarray],

@@ -9,6 +9,7 @@ the areas act), or from ``tie`` in recordings of schema 1, which sent it every t
 
 from __future__ import annotations
 
+from array import array
 from collections.abc import Iterable
 
 import numpy as np
@@ -35,8 +36,9 @@ _TAKE = {"meas": ("omega", "p_e", "p_m"), "zc": ("z_c",), "u": ("u",),
 
 class TrajectoryBuilder:
     """The arrays of ``trajectories``, built one message at a time (the recorder feeds it
-    as messages arrive); it keeps only the values the arrays need, per key and tick (the
-    last message of a key and tick wins)."""
+    as messages arrive); it keeps only the values the arrays need, per key: their ticks and
+    values in flat typed arrays (8 bytes a value: an hour of five_bus holds 4 M of them),
+    the last message of a key and tick winning when the arrays are made."""
 
     def __init__(self, case: Case):
         self.case = case
@@ -46,73 +48,100 @@ class TrajectoryBuilder:
         self._grid_fields = ("load_p", "res_p", "energy_residual",
                              *(grid_area_field(f, a) for f in GRID_AREA_FIELDS
                                for a in self.areas))
-        self._rows: dict[str, dict[int, tuple[float, ...]]] = {}
-        self._grid: dict[int, tuple[float, ...]] = {}
-        self._parts: dict[str, tuple[str, str, str]] = {}
+        self._rows: dict[str, tuple[array, array]] = {}  # key -> (ticks, values flat)
+        self._grid = (array("q"), array("d"))
+        # key -> (layer, id, kind, the value names taken, or None: not taken)
+        self._parts: dict[str, tuple[str, str, str, tuple[str, ...] | None]] = {}
 
     def add(self, key: str, msg: Message | None) -> None:
         if msg is None:
             return
         parts = self._parts.get(key)
         if parts is None:
-            chunks = key.split("/")
-            parts = self._parts[key] = ((chunks[2], chunks[3], chunks[4]) if len(chunks) > 4
-                                        else ("", "", ""))
-        layer, _, kind = parts
-        if kind == "grid" and layer == "plant":
-            self._grid[msg.tick] = tuple(msg.val.get(f, np.nan) for f in self._grid_fields)
-        elif kind in _TAKE and (kind != "us" or layer == "system"):
+            parts = self._parts[key] = self._parts_of(key)
+        take = parts[3]
+        if take is None:
+            return
+        val = msg.val
+        if parts[2] == "grid":
+            ticks, values = self._grid
+            values.extend([val.get(f, np.nan) for f in take])
+        else:
             row = self._rows.get(key)
             if row is None:
-                row = self._rows[key] = {}
-            row[msg.tick] = tuple(msg.val[f] for f in _TAKE[kind])
+                row = self._rows[key] = (array("q"), array("d"))
+            ticks, values = row
+            values.extend([val[f] for f in take])
+        ticks.append(msg.tick)
+
+    def _parts_of(self, key: str) -> tuple[str, str, str, tuple[str, ...] | None]:
+        chunks = key.split("/")
+        layer, ident, kind = (chunks[2], chunks[3], chunks[4]) if len(chunks) > 4 else ("", "", "")
+        if kind == "grid" and layer == "plant":
+            take: tuple[str, ...] | None = self._grid_fields
+        elif kind in _TAKE and (kind != "us" or layer == "system"):
+            take = _TAKE[kind]
+        else:
+            take = None
+        return layer, ident, kind, take
 
     def arrays(self) -> dict[str, np.ndarray]:
-        case, gens, areas, grid = self.case, self.gens, self.areas, self._grid
+        case, gens, areas = self.case, self.gens, self.areas
         gi = {g: i for i, g in enumerate(gens)}
         ai = {a: i for i, a in enumerate(areas)}
-        n = max(grid) + 1 if grid else 0
         ng, na = len(gens), len(areas)
+        grid_ticks, grid = _last_per_tick(*self._grid, 3 + 2 * na)
+        n = int(grid_ticks[-1]) + 1 if len(grid_ticks) else 0
         tick = float(case.control["component_period_s"])
         out = {name: np.full((n, ng), np.nan)
                for name in ("omega", "p_e", "p_m", "u", "v_cmd", "z_c")}
         out.update({name: np.full((n, na), np.nan)
                     for name in ("z_r", "tie_export", "area_freq", "ace")})
-        missing = (np.nan,) * (3 + 2 * na)  # a tick without its grid message
-        g = np.array([grid.get(k, missing) for k in range(n)]) if n else np.zeros((0, 3 + 2 * na))
+        g = np.full((n, 3 + 2 * na), np.nan)  # a tick without its grid message: NaN
+        g[grid_ticks] = grid
         out["load_p"], out["res_p"], out["energy_residual"] = g[:, 0], g[:, 1], g[:, 2]
         out["tie_export"][:], out["area_freq"][:] = g[:, 3:3 + na], g[:, 3 + na:3 + 2 * na]
         out["t"] = tick * np.arange(n)
-        zr_at: dict[int, dict[int, float]] = {a: {} for a in range(na)}
-        zc_at: dict[int, dict[int, float]] = {i: {} for i in range(ng)}
-        zs_at: dict[int, float] = {}
-        for key, per_tick in self._rows.items():
-            _, ident, kind = self._parts[key]
-            for k, v in per_tick.items():
-                if k >= n:
-                    continue
-                if kind == "meas" and ident in gi:
-                    i = gi[ident]
-                    out["omega"][k, i], out["p_e"][k, i], out["p_m"][k, i] = v
-                elif kind == "zc" and ident in gi:
-                    zc_at[gi[ident]][k] = v[0]
-                elif kind == "u" and ident in gi:
-                    out["u"][k, gi[ident]] = v[0]
-                elif kind == "tie" and ident in ai and np.isnan(out["tie_export"][k, ai[ident]]):
-                    out["tie_export"][k, ai[ident]], out["area_freq"][k, ai[ident]] = v
-                elif kind == "zr" and ident in ai:
-                    zr_at[ai[ident]][k] = v[0]
-                elif kind == "us":
-                    zs_at[k] = v[0]
-        for a in range(na):
-            out["z_r"][:, a] = _hold(zr_at[a], n)
-        for i in range(ng):
-            out["z_c"][:, i] = _hold(zc_at[i], n)
+        z_r, z_c, z_s = np.zeros((n, na)), np.zeros((n, ng)), np.zeros(n)
+        for key, (tick_list, value_list) in self._rows.items():
+            _, ident, kind, take = self._parts[key]
+            ks, v = _last_per_tick(tick_list, value_list, len(take))
+            inside = ks < n
+            ks, v = ks[inside], v[inside]
+            if kind == "meas" and ident in gi:
+                i = gi[ident]
+                out["omega"][ks, i], out["p_e"][ks, i], out["p_m"][ks, i] = v.T
+            elif kind == "zc" and ident in gi:
+                z_c[:, gi[ident]] = _hold(ks, v[:, 0], n)
+            elif kind == "u" and ident in gi:
+                out["u"][ks, gi[ident]] = v[:, 0]
+            elif kind == "tie" and ident in ai:  # where grid did not carry the area's values
+                a = ai[ident]
+                empty = np.isnan(out["tie_export"][ks, a])
+                out["tie_export"][ks[empty], a] = v[empty, 0]
+                out["area_freq"][ks[empty], a] = v[empty, 1]
+            elif kind == "zr" and ident in ai:
+                z_r[:, ai[ident]] = _hold(ks, v[:, 0], n)
+            elif kind == "us":
+                z_s = _hold(ks, v[:, 0], n)
+        out["z_r"], out["z_c"], out["z_s"] = z_r, z_c, z_s
         # the power command a generator applied: u = (r/K_t) v, so v = (K_t/r) u
         out["v_cmd"] = case.gens.K_t / case.gens.r * out["u"]
-        out["z_s"] = _hold(zs_at, n)
         out["ace"] = ace_metric(out, natural_bias(case)) if n else out["ace"]
         return out
+
+
+def _last_per_tick(ticks: array, values: array, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """(sorted distinct ticks, their values (m, width)): of several messages of one tick the
+    last one recorded."""
+    k = np.frombuffer(ticks, dtype=np.int64) if len(ticks) else np.zeros(0, np.int64)
+    v = (np.frombuffer(values, dtype=np.float64) if len(values) else np.zeros(0)).reshape(-1, width)
+    if len(k) and np.all(k[1:] > k[:-1]):  # the usual case: one message a tick, in order
+        return k.copy(), v.copy()
+    order = np.lexsort((np.arange(len(k)), k))  # by tick, then as recorded
+    k, v = k[order], v[order]
+    last = np.append(k[1:] != k[:-1], True) if len(k) else np.zeros(0, bool)
+    return k[last], v[last]
 
 
 def ace_metric(traj: dict[str, np.ndarray], natural_bias: np.ndarray) -> np.ndarray:
@@ -120,11 +149,8 @@ def ace_metric(traj: dict[str, np.ndarray], natural_bias: np.ndarray) -> np.ndar
     return (traj["tie_export"] - traj["tie_export"][0]) + natural_bias * (traj["area_freq"] - 1.0)
 
 
-def _hold(values: dict[int, float], n: int) -> np.ndarray:
-    """Zero-order hold of values given at some ticks over ticks 0..n-1 (0 before the first)."""
-    out = np.zeros(n)
-    last = 0.0
-    for k in range(n):
-        last = values.get(k, last)
-        out[k] = last
-    return out
+def _hold(ticks: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """Zero-order hold over ticks 0..n-1 of values given at sorted distinct ticks (0 before
+    the first)."""
+    at = np.searchsorted(ticks, np.arange(n), side="right") - 1
+    return np.where(at >= 0, values[np.maximum(at, 0)] if len(values) else 0.0, 0.0)

@@ -120,3 +120,23 @@ def test_shipped_hour_scenarios_load_and_the_pv_series_resolves_from_its_file():
         assert scale[0, 0] == 1.0 and 0.5 < scale[0, 1] < 1.5
     pv = build_disturbances(load_case("five_bus", "five_bus_hour_pv"))
     assert pv.res_scale(np.array([60.0]))[0, 0] == pytest.approx(3.915176 / 4.0)
+
+
+def test_load_scale_equals_the_elementwise_formula(five):
+    """Per-event factors as floats at the stage times give numpy's elementwise values
+    exactly, for events on some loads and on every load, before, inside and after them."""
+    c = with_scenario(five, {"duration_s": 10.0, "event": [
+        {"kind": "load_step", "t": 1.0, "loads": ["LD2"], "scale": 1.2},
+        {"kind": "load_ramp", "t": 2.0, "t_end": 4.0, "loads": "all", "scale": 0.9},
+        {"kind": "load_step", "t": 3.0, "loads": "all", "scale": 1.05}]})
+    d = build_disturbances(c)
+    assert d.load_event_every == (False, True, True)
+    ts = np.array([0.5, 1.0, 1.0 + 1e-12, 2.7, 3.0, 3.5, 4.0, 9.0])
+    want = np.ones((c.loads.n, len(ts)))
+    for ev in d.load_events:
+        if ev.kind == "load_step":
+            f = np.where(ts > ev.t, ev.value, 1.0)
+        else:
+            f = 1.0 + np.clip((ts - ev.t) / (ev.t_end - ev.t), 0.0, 1.0) * (ev.value - 1.0)
+        want[ev.targets] *= f
+    assert np.array_equal(d.load_scale(ts), want)

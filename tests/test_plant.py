@@ -198,3 +198,26 @@ def test_tie_goes_out_when_the_areas_act_and_grid_records_it_every_tick(control)
         plant.advance()
     assert sent_at[:3] == [0, per.area, 2 * per.area] and per.agc in sent_at
     assert len(sent_at) < per.agc // 2  # most ticks send no tie
+
+
+def test_network_derivative_is_the_network_rows_of_the_rhs(case):
+    """The energy balance's dx/dt from the last step's end slope equals rhs(x) on the rows it
+    reads (i_G, line currents, bus voltages) to the Newton tolerance, through a load step; a
+    line trip (the plant changed after the step) falls back to the rhs itself."""
+    sim = PlantSimulator(case)
+    lay = sim.plant.lay
+    rows = np.r_[lay.ig_d.start:lay.ig_q.stop, lay.il_d.start:lay.il_q.stop,
+                 lay.v_d.start:lay.v_q.stop]
+    u = np.zeros(case.gens.n)
+    assert np.array_equal(sim.network_derivative(u), sim.derivative(u))  # no step yet
+    worst = 0.0
+    for k in range(120):  # across the case's first event
+        u = u + 1e-4 * np.sin(0.3 * k + np.arange(case.gens.n))
+        sim.advance(u, 0.02)
+        exact = sim.derivative(u)[rows]
+        worst = max(worst, np.abs(sim.network_derivative(u)[rows] - exact).max()
+                    / (1.0 + np.abs(exact).max()))
+        assert abs(energy_balance(sim.plant, sim.x, sim.network_derivative(u)).residual) < 1e-6
+    assert 0.0 < worst < 1e-5
+    sim.stepper.invalidate()  # what a line trip does: nothing held to read
+    assert np.array_equal(sim.network_derivative(u), sim.derivative(u))

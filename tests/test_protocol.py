@@ -157,3 +157,24 @@ def test_grid_carries_per_area_values_that_round_trip_and_are_checked():
     # schema 1 (recordings made before the per-area values) still reads
     old = {**base, "v": 1, "val": {"load_p": 0.8, "res_p": 0.16, "energy_residual": 0.0}}
     assert decode(msgpack.packb(old)).val["load_p"] == 0.8
+
+
+@given(messages(), st.integers(0, 2**63 - 1), st.integers(0, 2**63 - 1))
+def test_encode_writes_msgpacks_own_bytes(msg, seq, tick):
+    """The assembled encoding is byte for byte msgpack's packing of the envelope map, for
+    every integer size and for the member fields of grid and eos messages."""
+    val = dict(msg.val)
+    if msg.kind == "grid":
+        val.update({"freq:B": 1.0, "tie_export:A": -0.5, "freq:A": 0.999})
+    if msg.kind == "eos":
+        val.update({"n:gen/G1/u": 12.0, "r:stale": 1.0, "first": 3.0})
+    msg = msg._replace(seq=seq, tick=tick, val=val)
+    from wire.protocol import _FIELD_ORDER, _MEMBER_FIELD
+    fields = list(_FIELD_ORDER[msg.kind])
+    if (member := _MEMBER_FIELD.get(msg.kind)) is not None:
+        fields += sorted(f for f in val if member(f))
+    from wire.protocol import SCHEMA_VERSION
+    want = msgpack.packb({"v": SCHEMA_VERSION, "kind": msg.kind, "from": msg.sender, "seq": seq,
+                          "tick": tick, "t": msg.t, "ttl": msg.ttl,
+                          "val": {f: float(val[f]) for f in fields}}, use_bin_type=True)
+    assert encode(msg) == want

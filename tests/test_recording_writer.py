@@ -103,3 +103,68 @@ def test_simulate_summary_and_trajectories_equal_the_recordings(tmp_path):
     assert set(saved.files) == set(run.traj)
     for name, arr in run.traj.items():
         assert np.array_equal(saved[name], arr, equal_nan=True), name
+
+
+def _messages(n: int = 5000):
+    from wire.protocol import Message, encode
+
+    rng = np.random.default_rng(2)
+    for k in range(n):
+        g = f"G{k % 3}"
+        msg = Message("meas", "plant", k // 3, k // 3, 0.02 * (k // 3), 0.2,
+                      {"omega": 1.0 + 1e-4 * rng.standard_normal(), "p_e": 0.5, "p_m": 0.0,
+                       "valve": 0.5})
+        yield f"eagc/w/plant/{g}/meas", msg, encode(msg)
+
+
+def test_writer_process_writes_what_the_sink_writes_and_feeds_the_summarizer(tmp_path):
+    """A recording written by the writer process holds the same records as one written
+    here, and the summarizer fed there comes back holding every message."""
+    from recordings.mcapio import McapSink, iter_messages
+    from recordings.report import RunSummarizer
+    from recordings.writer import WriterProcess
+    from topology import load_case
+
+    case = load_case("five_bus")
+    here, there = McapSink(tmp_path / "here.mcap"), WriterProcess(
+        tmp_path / "there.mcap", "test", RunSummarizer(case, "eagc", 10.0))
+    local = RunSummarizer(case, "eagc", 10.0)
+    for sink in (here, there):
+        sink.metadata("run", {"run_id": "w"})
+        sink.attach("case.toml", b"[case]\n", 5)
+    for key, msg, data in _messages():
+        for sink in (here, there):
+            sink.write(key, data, 1000 + msg.seq, 0, msg.seq)
+        local.add(key, msg)
+    here.close()
+    fed = there.close()
+    a = [(k, d) for k, d, *_ in iter_messages(tmp_path / "here.mcap")]
+    b = [(k, d) for k, d, *_ in iter_messages(tmp_path / "there.mcap")]
+    assert a == b and len(a) == 5000
+    assert fed.accounting.seqs == local.accounting.seqs
+    for name, arr in local.traj.arrays().items():
+        assert np.array_equal(fed.traj.arrays()[name], arr, equal_nan=True), name
+
+
+def test_writer_process_failure_is_one_line_and_leaves_no_process(tmp_path):
+    """A writer that cannot open its file, or is killed, makes the caller's call raise
+    RecordingError naming it; no writer process is left behind."""
+    import pytest
+
+    from recordings.errors import RecordingError
+    from recordings.writer import WriterProcess
+
+    bad = WriterProcess(tmp_path / "no" / "such" / "dir.mcap", "test")
+    with pytest.raises(RecordingError, match="writer") as err:
+        for key, msg, data in _messages(20000):
+            bad.write(key, data, 1, 0, msg.seq)
+        bad.close()
+    assert "\n" not in str(err.value) and "No such file" in str(err.value)
+    assert bad._proc.poll() is not None
+    killed = WriterProcess(tmp_path / "k.mcap", "test")
+    killed._proc.kill()
+    killed._proc.wait()
+    with pytest.raises(RecordingError, match="writer"):
+        for key, msg, data in _messages(20000):
+            killed.write(key, data, 1, 0, msg.seq)
+        killed.close()

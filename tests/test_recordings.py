@@ -311,3 +311,31 @@ def test_recorder_yields_the_cpu_to_the_control_processes():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["True", "True"]
+
+
+def test_trajectory_builder_takes_the_last_message_of_a_tick_in_any_order():
+    """Values come out per tick whatever the order they were recorded in; of two messages
+    of one key and tick the one recorded last wins; z_r is held between area ticks."""
+    import numpy as np
+
+    from recordings.trajectory import TrajectoryBuilder
+    from wire.protocol import Message
+
+    case = load_case("five_bus")
+    g, a = str(case.gens.ids[0]), str(case.areas.ids[0])
+    b = TrajectoryBuilder(case)
+    for k in (2, 0, 1, 3):  # grid out of order
+        b.add("eagc/r/plant/grid/grid", Message("grid", "plant", k, k, 0.02 * k, 0.2,
+                                                {"load_p": 1.0 + k, "res_p": 0.1,
+                                                 "energy_residual": 0.0}))
+    for k, w in ((1, 1.001), (1, 1.002), (0, 1.0)):  # a duplicate of tick 1, recorded last
+        b.add(f"eagc/r/plant/{g}/meas", Message("meas", "plant", k, k, 0.02 * k, 0.2,
+                                                {"omega": w, "p_e": 0.5, "p_m": 0.0,
+                                                 "valve": 0.5}))
+    b.add(f"eagc/r/area/{a}/zr", Message("zr", f"area/{a}", 0, 1, 0.02, 2.0, {
+        "z_r": 0.25, "ace": 0.0, "tie_integral": 0.0, "z_r_lowpass": 0.0,
+        "agc_integral": 0.0, "agc_filter": 0.0}))
+    out = b.arrays()
+    assert list(out["load_p"]) == [1.0, 2.0, 3.0, 4.0]
+    assert out["omega"][:2, 0].tolist() == [1.0, 1.002] and np.isnan(out["omega"][2, 0])
+    assert out["z_r"][:, 0].tolist() == [0.0, 0.25, 0.25, 0.25]

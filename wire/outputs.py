@@ -7,13 +7,14 @@ to its own recording. One numbering rule for all three: ``Numberer``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from wire.protocol import Message, relative_key
 
 
-@dataclass(frozen=True)
-class Out:
+class Out(NamedTuple):
+    """One message to send, before numbering (a tuple: every logic builds several a tick)."""
+
     key: str
     kind: str
     tick: int

@@ -23,6 +23,7 @@ from __future__ import annotations
 import functools
 import math
 import re
+import struct
 import threading
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -182,22 +183,82 @@ _ADDED_IN_3 = {"zc": {"limited": lambda val: 0.0},
                       "z_r_lowpass": lambda val: 0.0}}
 
 
+_MEMBER_ORDER: dict[tuple[str, tuple[str, ...]], list[str]] = {}  # (kind, names) -> encoded order
 _PACKERS = threading.local()  # one msgpack packer per thread, reused (packb makes one a call)
+_FLOAT = struct.Struct(">Bd")  # msgpack float 64: 0xcb, then the IEEE double big-endian
 
 
-def encode(msg: Message) -> bytes:
-    """msgpack bytes of a message (fields in a fixed order, floats as float64)."""
-    fields = _FIELD_ORDER[msg.kind]
-    if (member := _MEMBER_FIELD.get(msg.kind)) is not None:
-        fields = [*fields, *sorted(f for f in msg.val if member(f))]
+def _packer() -> msgpack.Packer:
     packer = getattr(_PACKERS, "packer", None)
     if packer is None:
         packer = _PACKERS.packer = msgpack.Packer(use_bin_type=True)
-    return packer.pack({
-        "v": SCHEMA_VERSION, "kind": msg.kind, "from": msg.sender, "seq": int(msg.seq),
-        "tick": int(msg.tick), "t": float(msg.t), "ttl": float(msg.ttl),
-        "val": {f: float(msg.val[f]) for f in fields},
-    })
+    return packer
+
+
+@functools.lru_cache(maxsize=4096)
+def _envelope_head(kind: str, sender: str) -> bytes:
+    """msgpack of the envelope up to the value of "seq": the map header, "v", "kind" and
+    "from" with their values (the same for every message of a sender and kind)."""
+    pack = _packer().pack
+    return (_packer().pack_map_header(8) + pack("v") + pack(SCHEMA_VERSION) + pack("kind")
+            + pack(kind) + pack("from") + pack(sender) + pack("seq"))
+
+
+@functools.lru_cache(maxsize=4096)
+def _value_heads(fields: tuple[str, ...]) -> tuple[bytes, tuple[bytes, ...]]:
+    """msgpack of ``"val"`` and its map header, and of each value's name then 0xcb."""
+    pack = _packer().pack
+    return (pack("val") + _packer().pack_map_header(len(fields)),
+            tuple(pack(f) + b"\xcb" for f in fields))
+
+
+_TICK, _T, _TTL = (msgpack.packb(k) for k in ("tick", "t", "ttl"))
+_DOUBLE = struct.Struct(">d")
+
+
+def _uint(n: int) -> bytes:
+    """msgpack of a non-negative int, smallest form (as msgpack's packer writes it)."""
+    if n < 0x80:
+        return _FIXINT[n]
+    if n < 0x100:
+        return b"\xcc" + _FIXINT_BYTE[n]
+    if n < 0x10000:
+        return _UINT16.pack(0xCD, n)
+    if n < 0x100000000:
+        return _UINT32.pack(0xCE, n)
+    return _packer().pack(n)
+
+
+_FIXINT = [bytes([i]) for i in range(0x80)]
+_FIXINT_BYTE = [bytes([i]) for i in range(0x100)]
+_UINT16, _UINT32 = struct.Struct(">BH"), struct.Struct(">BI")
+
+
+def encode(msg: Message) -> bytes:
+    """msgpack bytes of a message (fields in a fixed order, floats as float64).
+
+    Byte for byte what ``msgpack.packb`` writes for the envelope map {"v", "kind", "from",
+    "seq", "tick", "t", "ttl", "val"} (tests/test_protocol.py compares them), assembled
+    from cached pieces: every process encodes every message it sends, every tick."""
+    fields = _FIELD_ORDER[msg.kind]
+    if (member := _MEMBER_FIELD.get(msg.kind)) is not None:
+        names = tuple(msg.val)  # a grid message has the same names every tick: sorted once
+        if (fields := _MEMBER_ORDER.get((msg.kind, names))) is None:
+            fields = _MEMBER_ORDER[(msg.kind, names)] = (
+                *_FIELD_ORDER[msg.kind], *sorted(f for f in names if member(f)))
+    seq, tick = int(msg.seq), int(msg.tick)
+    if seq < 0 or tick < 0:  # not a message anyone sends; the packer's own forms
+        return _packer().pack({
+            "v": SCHEMA_VERSION, "kind": msg.kind, "from": msg.sender, "seq": seq,
+            "tick": tick, "t": float(msg.t), "ttl": float(msg.ttl),
+            "val": {f: float(msg.val[f]) for f in fields}})
+    val_head, names_cb = _value_heads(fields)
+    dbl, val = _DOUBLE.pack, msg.val
+    return b"".join([
+        _envelope_head(msg.kind, msg.sender), _uint(seq), _TICK, _uint(tick),
+        _T, _FLOAT.pack(0xCB, float(msg.t)), _TTL, _FLOAT.pack(0xCB, float(msg.ttl)), val_head,
+        *[x for name, f in zip(names_cb, fields, strict=True)
+          for x in (name, dbl(float(val[f])))]])
 
 
 OUTSIDE_WINDOW = "timestamp outside validity window"  # the rejection reason

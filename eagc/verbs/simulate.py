@@ -72,11 +72,13 @@ def main(args: argparse.Namespace) -> int:
     summarizer = RunSummarizer(case, args.control, duration, degraded)
     wall = record_in_process(case, args.control, out / "run.mcap", args.duration,
                              scenario=args.scenario, progress=progress, impairments=rules,
-                             seed=seed, observe=summarizer.add)
-    summary = summarizer.summary()
-    summary["wall_s"] = round(wall, 3)
+                             seed=seed, summarizer=summarizer)
     traj = summarizer.traj.arrays()
-    np.savez_compressed(out / "trajectories.npz", **traj)
+    summary = summarizer.summary(traj)
+    summary["wall_s"] = round(wall, 3)
+    # uncompressed: float samples barely compress (an hour: 53 MB raw, 38 MB compressed,
+    # which took 2.2 s of the run)
+    np.savez(out / "trajectories.npz", **traj)
     write_atomically(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     if not args.no_plot:
         from eagc.figures import plot_run
