@@ -168,3 +168,21 @@ def test_writer_process_failure_is_one_line_and_leaves_no_process(tmp_path):
         for key, msg, data in _messages(20000):
             killed.write(key, data, 1, 0, msg.seq)
         killed.close()
+
+
+def test_simulate_through_the_writer_process_records_the_bytes_of_one_process(tmp_path):
+    """``eagc simulate`` (recording in its writer process) and record_in_process writing in
+    the caller's process make the same messages, in the same order, byte for byte."""
+    from eagc.inprocess import record_in_process
+    from recordings.mcapio import iter_messages
+    from topology import load_case
+
+    out = tmp_path / "sim"
+    res = subprocess.run([sys.executable, "-m", "eagc.cli", "simulate", "kundur_two_area",
+                          "--duration", "3", "--out", str(out), "--quiet", "--no-plot"],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    record_in_process(load_case("kundur_two_area"), "eagc", tmp_path / "here.mcap", 3.0)
+    a = [(k, d, s) for k, d, _, _, s in iter_messages(out / "run.mcap")]
+    b = [(k, d, s) for k, d, _, _, s in iter_messages(tmp_path / "here.mcap")]
+    assert a == b and len(a) > 1000
