@@ -32,7 +32,7 @@ from topology.load import resolve_scenario, with_control_mode
 from wire.faults import FaultPlan
 from wire.impair import inbox_for, receive
 from wire.outputs import Numberer, Out
-from wire.protocol import Keys, Message, encode
+from wire.protocol import Keys, Message
 
 
 def record_in_process(case: Case, control: str, path: Path, duration: float | None = None,
@@ -94,7 +94,7 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
     describe(sink, case, scenario, {"rules": list(rules)}, seed)
 
     faulty = bool(plan.ticks)  # without faults nobody is ever down, nobody restarts
-    write, receivers_of = sink.write, receivers.get
+    write, receivers_of = sink.write_message, receivers.get
 
     def emit(sender: str, outs: list[Out]) -> None:
         if not outs:
@@ -103,7 +103,7 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
         now = time.time_ns()  # one wall-clock stamp per batch a process sends
         for out in outs:
             msg = number(out)
-            write(out.key, encode(msg), now, now, msg.seq)
+            write(out.key, msg, now)  # encoded by the sink (the writer process's, if one)
             if observe is not None:
                 observe(out.key, msg)
             inbox[(out.key, msg.tick)] = msg
@@ -167,7 +167,7 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
             box = inboxes[name]
             msg = num.end_of_stream(key, dict(box.rejected) if box is not None else None)
             now = time.time_ns()
-            sink.write(key, encode(msg), now, now, msg.seq)
+            sink.write_message(key, msg, now)
             if observe is not None:
                 observe(key, msg)
     finally:

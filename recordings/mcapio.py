@@ -21,7 +21,7 @@ from mcap.writer import CompressionType, Writer
 
 from recordings.errors import RecordingError
 from recordings.mcapwrite import ChunkedWriter
-from wire.protocol import KINDS, json_schema
+from wire.protocol import KINDS, encode, json_schema
 
 PROFILE = "eagc"
 CHUNK_SIZE = 256 * 1024
@@ -57,6 +57,10 @@ class McapSink:
         ch = self._channels.get(key)
         self.w.add_message(self.channel(key) if ch is None else ch, recv_ns, data,
                            sent_ns or recv_ns, seq)
+
+    def write_message(self, key: str, msg, log_ns: int) -> None:
+        """A message of this process's own, encoded here (publish time = log time)."""
+        self.write(key, encode(msg), log_ns, log_ns, msg.seq)
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
         self.w.add_metadata(name, data)

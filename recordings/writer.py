@@ -2,8 +2,10 @@
 second core while the caller computes.
 
 ``WriterProcess`` has ``McapSink``'s writing methods (``write``, ``metadata``, ``attach``,
-``close``). The caller's side only appends each message to a batch (columns of key numbers,
-time stamps, sequence numbers and sizes, and the payloads) and hands a batch to the writer
+``close``, and ``write_message`` for a message of the caller's own, which the writer
+encodes). The caller's side only appends each message to a batch (columns of key numbers,
+time stamps, sequence numbers and sizes, and the payloads; or the message's fields) and
+hands a batch to the writer
 every ``BATCH_MESSAGES`` messages over a pipe (the stdin of a fresh interpreter); the
 writer writes every message to the MCAP file (``recordings.mcapio.McapSink``) and feeds its
 decoded payload, in recorded order, to the ``RunSummarizer`` it was given, which comes
@@ -25,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from recordings.errors import RecordingError
+from wire.protocol import Message
 from wire.supervision import die_with_supervisor, supervising
 
 BATCH_MESSAGES = 2048  # messages framed before a batch goes to the writer
@@ -42,6 +45,7 @@ class WriterProcess:
         self._keys: dict[str, int] = {}
         self._new_keys: list[str] = []
         self._columns = _Columns()
+        self._messages: list[tuple] = []  # (key, message fields, log ns), encoded there
         self._closed = False
         self._frame(_CALL, pickle.dumps((str(path), library, summarizer)))
 
@@ -60,6 +64,13 @@ class WriterProcess:
         if len(c.data) >= BATCH_MESSAGES:
             self._send()
 
+    def write_message(self, key: str, msg: Message, log_ns: int) -> None:
+        """A message of the caller's own, encoded by the writer (``wire.protocol.encode``,
+        publish time = log time): the caller only appends it to a list."""
+        self._messages.append((key, tuple(msg), log_ns))
+        if len(self._messages) >= BATCH_MESSAGES:
+            self._send()
+
     def metadata(self, name: str, data: dict[str, str]) -> None:
         self._send()
         self._frame(_CALL, pickle.dumps(("metadata", (name, dict(data)))))
@@ -70,7 +81,11 @@ class WriterProcess:
         self._frame(_CALL, pickle.dumps(("attach", (name, data, when_ns, media_type))))
 
     def _send(self) -> None:
-        """The framed messages as one batch: the keys first seen, then each column."""
+        """The framed messages as one batch: the keys first seen, then each column; the
+        caller's own messages as one pickled list."""
+        if self._messages:
+            self._frame(_OWN, pickle.dumps(self._messages, protocol=pickle.HIGHEST_PROTOCOL))
+            self._messages = []
         c = self._columns
         if not c.data and not self._new_keys:
             return
@@ -126,7 +141,7 @@ class _Columns:
         self.data: list[bytes] = []
 
 
-_MESSAGES, _CALL, _END = 1, 2, 0  # frame kinds
+_MESSAGES, _CALL, _OWN, _END = 1, 2, 3, 0  # frame kinds
 _FRAME_HEAD = struct.Struct("<BQ")  # kind, bytes
 _BATCH_HEAD = struct.Struct("<III")  # messages, new keys, bytes of the new keys
 
@@ -168,7 +183,7 @@ def serve() -> None:
     """The writer: unframe each batch into the MCAP file and the summarizer until the end,
     finish the file, print the fed summarizer (pickled) on stdout."""
     from recordings.mcapio import McapSink
-    from wire.protocol import decode_or_none
+    from wire.protocol import decode_or_none, encode
 
     die_with_supervisor()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C is the caller's: it closes us
@@ -180,7 +195,13 @@ def serve() -> None:
     try:
         while (frame := _read_frame(stdin))[0] != _END:
             kind, data = frame
-            if kind == _MESSAGES:
+            if kind == _OWN:
+                for key, fields, log_ns in pickle.loads(data):
+                    payload = encode(Message(*fields))
+                    sink.write(key, payload, log_ns, log_ns, fields[2])
+                    if add is not None:
+                        add(key, decode_or_none(payload))
+            elif kind == _MESSAGES:
                 for key, payload, log_ns, pub_ns, seq in _unbatch(data, keys):
                     sink.write(key, payload, log_ns, pub_ns, seq)
                     if add is not None:
