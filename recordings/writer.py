@@ -50,6 +50,8 @@ class WriterProcess:
         self._frame(_CALL, pickle.dumps((str(path), library, summarizer)))
 
     def write(self, key: str, data: bytes, recv_ns: int, sent_ns: int, seq: int) -> None:
+        if self._messages:  # the file keeps the order of the calls
+            self._send()
         n = self._keys.get(key)
         if n is None:
             n = self._keys[key] = len(self._keys)
@@ -67,6 +69,8 @@ class WriterProcess:
     def write_message(self, key: str, msg: Message, log_ns: int) -> None:
         """A message of the caller's own, encoded by the writer (``wire.protocol.encode``,
         publish time = log time): the caller only appends it to a list."""
+        if self._columns.data:  # the file keeps the order of the calls
+            self._send()
         self._messages.append((key, tuple(msg), log_ns))
         if len(self._messages) >= BATCH_MESSAGES:
             self._send()

@@ -132,9 +132,12 @@ def test_writer_process_writes_what_the_sink_writes_and_feeds_the_summarizer(tmp
     for sink in (here, there):
         sink.metadata("run", {"run_id": "w"})
         sink.attach("case.toml", b"[case]\n", 5)
-    for key, msg, data in _messages():
-        for sink in (here, there):
-            sink.write(key, data, 1000 + msg.seq, 0, msg.seq)
+    for i, (key, msg, data) in enumerate(_messages()):
+        for sink in (here, there):  # bytes, and messages the sink encodes, interleaved
+            if i % 7 < 3:
+                sink.write(key, data, 1000 + msg.seq, 0, msg.seq)
+            else:
+                sink.write_message(key, msg, 1000 + msg.seq)
         local.add(key, msg)
     here.close()
     fed = there.close()
