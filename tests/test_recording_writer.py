@@ -189,3 +189,31 @@ def test_simulate_through_the_writer_process_records_the_bytes_of_one_process(tm
     a = [(k, d, s) for k, d, _, _, s in iter_messages(out / "run.mcap")]
     b = [(k, d, s) for k, d, _, _, s in iter_messages(tmp_path / "here.mcap")]
     assert a == b and len(a) > 1000
+
+
+def test_ctrl_c_during_simulate_finishes_the_file_and_leaves_no_writer(tmp_path):
+    """Ctrl-C in a terminal (SIGINT to the process group, the writer process included):
+    exit 130 with one line, a readable recording of the part that ran, no process left."""
+    import os
+    import signal
+    import time
+
+    from recordings.mcapio import iter_messages
+
+    out = tmp_path / "sim"
+    proc = subprocess.Popen([sys.executable, "-m", "eagc.cli", "simulate", "five_bus",
+                             "--duration", "600", "--out", str(out), "--no-plot"],
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    seen = ""
+    while "simulate five_bus eagc:" not in seen:  # its progress: the run is under way
+        seen += proc.stderr.readline()
+    time.sleep(1.0)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and err.strip().splitlines()[-1] == "eagc simulate: interrupted"
+    assert len(list(iter_messages(out / "run.mcap"))) > 1000
+    time.sleep(0.3)
+    left = subprocess.run(["pgrep", "-s", str(proc.pid)], capture_output=True, text=True)
+    assert left.stdout.strip() == "", left.stdout
