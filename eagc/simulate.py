@@ -25,7 +25,7 @@ from agents.component import component_step, initial_component_state
 from coordinator.system import system_step
 from eagc.controllers import CONTROL_MODES, ControllerSet, build_controllers
 from plant_sim.energy import energy_balance
-from plant_sim.measure import area_measurements, generator_measurements, load_powers, res_powers
+from plant_sim.measure import area_measurements, generator_measurements
 from plant_sim.phasor import is_phasor
 from plant_sim.simulator import PlantSimulator
 from plant_sim.turbine import limit_status
@@ -172,11 +172,13 @@ def _record(tr: Trajectory, sim: PlantSimulator, t, gm, am, u, v, z_c, z_r, z_s,
     tr.tie_export.append(am.tie_export)
     tr.area_freq.append(am.freq)
     tr.ace.append(ace.copy())
-    tr.load_p.append(float(np.sum(load_powers(sim.plant, sim.x))))
-    tr.res_p.append(float(np.sum(res_powers(sim.plant, sim.x))))
-    # the network's rows of dx/dt at t_k, as the plant process takes them (plant_sim.logic)
+    # the grid message's values as the plant process computes them (plant_sim.logic): the
+    # network's rows of dx/dt at t_k, the loads' and the RES's power from the balance
     net = None if is_phasor(sim.case) else sim.network_derivative(u)
-    tr.energy_residual.append(energy_balance(sim.plant, sim.x, net, gm.p_e).residual)
+    eb = energy_balance(sim.plant, sim.x, net, gm.p_e)
+    tr.load_p.append(eb.loads)
+    tr.res_p.append(eb.res)
+    tr.energy_residual.append(eb.residual)
     # derivative at t_k with the inputs held from t_k: which governor limit holds
     held = limit_status(sim.plant.gov, sim.plant.lay, sim.x, sim.derivative(u))
     tr.p_m_limit.append(held["p_m_limit"])

@@ -38,15 +38,39 @@ def generator_measurements(p: Plant, x: np.ndarray) -> GeneratorMeasurement:
 def area_measurements(p: Plant, x: np.ndarray) -> AreaMeasurement:
     """Each area's net export on its tie lines, Re(v conj(i)) at its own end of each, and
     its centre-of-inertia speed (real arithmetic: this runs every tick)."""
-    lay, ln = p.lay, p.case.lines
-    tie, f, t = p.tie_lines
-    vd, vq = x[lay.v_d], x[lay.v_q]
-    id_, iq = x[lay.il_d][tie] * p.line_on[tie], x[lay.il_q][tie] * p.line_on[tie]
-    leaving = (vd[f] * id_ + vq[f] * iq) / ln.tap[tie]  # entering the line at its from end
-    arriving = vd[t] * id_ + vq[t] * iq  # leaving it at its to end
+    g = _tie_gather(p)
+    id_, iq = x[g.il_d] * g.on, x[g.il_q] * g.on
+    leaving = (x[g.vd_from] * id_ + x[g.vq_from] * iq) / g.tap  # entering at its from end
+    arriving = x[g.vd_to] * id_ + x[g.vq_to] * iq  # leaving it at its to end
     export = p.tie_from_area @ leaving - p.tie_to_area @ arriving
-    freq = p.area_inertia_share @ x[lay.omega]
+    freq = p.area_inertia_share @ x[p.lay.omega]
     return AreaMeasurement(export, freq)
+
+
+@dataclass(frozen=True)
+class _TieGather:
+    """State rows of each tie line's current and its end voltages; its status and tap."""
+
+    il_d: np.ndarray
+    il_q: np.ndarray
+    vd_from: np.ndarray
+    vq_from: np.ndarray
+    vd_to: np.ndarray
+    vq_to: np.ndarray
+    on: np.ndarray
+    tap: np.ndarray
+
+
+def _tie_gather(p: Plant) -> _TieGather:
+    """Computed once per plant (a line trip makes a new plant)."""
+    g = p.__dict__.get("_tie_gather")
+    if g is None:
+        lay = p.lay
+        tie, f, t = p.tie_lines
+        g = p.__dict__["_tie_gather"] = _TieGather(
+            lay.il_d.start + tie, lay.il_q.start + tie, lay.v_d.start + f, lay.v_q.start + f,
+            lay.v_d.start + t, lay.v_q.start + t, p.line_on[tie], p.case.lines.tap[tie])
+    return g
 
 
 def load_powers(p: Plant, x: np.ndarray) -> np.ndarray:
