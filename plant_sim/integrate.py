@@ -6,10 +6,11 @@ equations are solved by simplified Newton with the analytic Jacobian J, in the
 eigenbasis of A_rk^-1 (Hairer & Wanner, Solving ODEs II, IV.8): the 3n x 3n system
 I - h (A_rk kron J) splits into one real n x n system (gamma/h - J) and one complex
 (mu/h - J), with the same iterates. Their factors (dense inverses for small plants, sparse
-LU otherwise) are kept across steps and refreshed when Newton fails or needs 3 or more
-iterations on 4 steps in a row with factors from before them (REFRESH_ITERATIONS,
-REFRESH_SLOW_STEPS), after a topology
-event, or when the step changes.
+LU otherwise) are kept across steps and refreshed when Newton fails, once the iterations
+that the steps since the factorisation took beyond the fewest any of them needed add up to
+the cost of a factorisation (REFRESH_COST_ITERATIONS: stale factors cost an iteration or two
+on every step, a refresh costs a fixed amount, so this spends at most twice the better of
+the two), after a topology event, or when the step changes.
 
 With a diagonal mass matrix M (``mass``: M x' = f(x), zeros on algebraic rows, the phasor
 network of plant_sim.phasor) the same scheme solves the index-1 DAE: the stage residual
@@ -87,12 +88,13 @@ def sparse_lu(M: sp.spmatrix):
         return spla.splu(M)
 
 
-# a step that needs this many simplified-Newton iterations with factors made before it has
-# them refreshed for the next (a disturbance or the trajectory moved J): a factorisation
-# costs about as much as 10-20 iterations of a large plant, and a stale J costs 1-2 extra
-# iterations on every step after, for as long as the run goes on
-REFRESH_ITERATIONS = 3
-REFRESH_SLOW_STEPS = 4  # ... on this many steps in a row (one slow step is the trajectory's)
+# what a refresh of the factors (Jacobian and both LUs) costs, in simplified-Newton
+# iterations of the same plant: measured 13-16 on ACTIVSg2000 (dynamic and phasor), about 10
+# on ieee39. A stale J costs 1-2 extra iterations on every step after, for as long as the run
+# goes on; the factors are refreshed once the extra iterations since they were made (beyond
+# the fewest a step took with them) reach this cost: a rent-or-buy rule that never spends
+# more than twice the better choice. An iteration count, not a timer: runs stay repeatable.
+REFRESH_COST_ITERATIONS = 12
 
 Rhs = Callable[[float, np.ndarray, np.ndarray], np.ndarray]  # f(t, X (n,3), t_stages) -> (n,3)
 Jac = Callable[[float, np.ndarray], sp.spmatrix]
@@ -102,7 +104,7 @@ class RadauStepper:
     """Advance x by fixed steps of Radau IIA; keeps the factorisation between calls."""
 
     def __init__(self, rhs: Rhs, jac: Jac, n: int, tol: float = 1e-10, max_iter: int = 7,
-                 dense: bool = False, refresh_iterations: int | None = REFRESH_ITERATIONS,
+                 dense: bool = False, refresh_cost: int | None = REFRESH_COST_ITERATIONS,
                  mass: np.ndarray | None = None, sparse_solver: Callable | None = None):
         self.rhs, self.jac, self.n = rhs, jac, n
         # sparse_solver(K, dtype) -> solve of K y = r, for the Newton matrices K (None: an
@@ -116,12 +118,14 @@ class RadauStepper:
         self._h = None
         self._z_prev: np.ndarray | None = None  # last step's stage increments (predictor)
         self._eta = 1.0  # estimated rate factor theta/(1-theta) of the last Newton solve
-        # refresh the factors before the next step once a step needed this many iterations
-        # with factors older than that step (None: only on failure, events and a new h)
-        self.refresh_iterations = refresh_iterations
+        # refresh the factors before the next step once the steps since they were made took
+        # this many iterations beyond the fewest any of them took (None: only on failure,
+        # events and a new h)
+        self.refresh_cost = refresh_cost
         self._stale = False
         self._factor_age = 0  # steps taken since the factors were made
-        self._slow_steps = 0  # consecutive steps that needed refresh_iterations or more
+        self._fewest = 0  # fewest iterations a step took with the current factors
+        self._extra = 0  # iterations beyond _fewest summed over the steps since the factors
         self.stats = {"steps": 0, "newton_iterations": 0, "factorisations": 0, "rhs_calls": 0}
 
     def invalidate(self) -> None:
@@ -151,7 +155,7 @@ class RadauStepper:
         if self._h is not None and abs(self._h - h) > 1e-9 * h:
             self._z_prev = None
         self._h = h
-        self._stale, self._factor_age, self._slow_steps = False, 0, 0
+        self._stale, self._factor_age, self._fewest, self._extra = False, 0, 0, 0
         self.stats["factorisations"] += 1
 
     def step(self, t: float, x: np.ndarray, h: float) -> np.ndarray:
@@ -188,6 +192,17 @@ class RadauStepper:
         dW[:, 1], dW[:, 2] = w.real, w.imag
         return dW @ RADAU_T.T
 
+    def _count_iterations(self, iterations: int) -> None:
+        """Book a converged step's iterations against the current factors; mark them stale
+        once the extra iterations they have cost reach the cost of new ones."""
+        self._factor_age += 1
+        if self._factor_age == 1 or iterations < self._fewest:
+            # (a lower floor: the iterations booked as extra so far stay booked)
+            self._fewest = iterations
+        self._extra += iterations - self._fewest
+        if self.refresh_cost is not None and self._extra >= self.refresh_cost:
+            self._stale = True  # a Jacobian from before these steps slows Newton down
+
     def _solve(self, t: float, x: np.ndarray, h: float) -> np.ndarray:
         n = self.n
         # stage times, kept strictly inside (t, t + h): inputs that step at a step boundary
@@ -221,11 +236,7 @@ class RadauStepper:
             # (Hairer & Wanner IV.8 (8.10)); eta of the first iteration from the last step
             if eta * err <= 1.0:
                 self.stats["steps"] += 1
-                self._factor_age += 1
-                slow = self.refresh_iterations is not None and it + 1 >= self.refresh_iterations
-                self._slow_steps = self._slow_steps + 1 if slow else 0
-                if self._slow_steps >= REFRESH_SLOW_STEPS and self._factor_age > 1:
-                    self._stale = True  # a Jacobian from before these steps slows Newton down
+                self._count_iterations(it + 1)
                 self._z_prev = Z
                 self._eta = max(eta, 1e-2) ** 0.8
                 return x + Z[:, 2]

@@ -7,7 +7,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from plant_sim.integrate import RADAU_GAMMA, RADAU_MU, sparse_lu
+from plant_sim.integrate import RADAU_GAMMA, RADAU_MU, REFRESH_COST_ITERATIONS, sparse_lu
 from plant_sim.simulator import PlantSimulator
 from topology import load_case
 
@@ -104,15 +104,15 @@ def test_stale_factors_are_refreshed_and_the_trajectory_is_the_same():
     from test_units import load_step, variant
 
     runs = {}
-    for refresh in (None, 3):  # factors kept until a failure; the refresh rule
+    for refresh in (None, REFRESH_COST_ITERATIONS):  # kept until a failure; the refresh rule
         sim = PlantSimulator(variant("ieee39", scenario=load_step(1.02, t=0.1, duration=2.0)))
-        sim.stepper.refresh_iterations = refresh
+        sim.stepper.refresh_cost = refresh
         u = np.zeros(sim.case.gens.n)
         xs = []
         for _ in range(60):
             xs.append(sim.advance(u, 0.02).copy())
         runs[refresh] = (np.array(xs), dict(sim.stepper.stats))
-    (x_kept, s_kept), (x_fresh, s_fresh) = runs[None], runs[3]
+    (x_kept, s_kept), (x_fresh, s_fresh) = runs[None], runs[REFRESH_COST_ITERATIONS]
     assert s_fresh["factorisations"] > s_kept["factorisations"]
     assert s_fresh["newton_iterations"] < s_kept["newton_iterations"]
     assert s_fresh["steps"] == s_kept["steps"]
