@@ -95,6 +95,10 @@ def sparse_lu(M: sp.spmatrix):
 # the fewest a step took with them) reach this cost: a rent-or-buy rule that never spends
 # more than twice the better choice. An iteration count, not a timer: runs stay repeatable.
 REFRESH_COST_ITERATIONS = 12
+# simplified-Newton iterations a step may take before it is retried or halved; a step that
+# contracts too slowly to get there stops early, so a high cap costs only the steps that need
+# it: a failed step costs 2-3 factorisations and about 20 iterations more
+MAX_NEWTON_ITERATIONS = 10
 
 Rhs = Callable[[float, np.ndarray, np.ndarray], np.ndarray]  # f(t, X (n,3), t_stages) -> (n,3)
 Jac = Callable[[float, np.ndarray], sp.spmatrix]
@@ -103,7 +107,8 @@ Jac = Callable[[float, np.ndarray], sp.spmatrix]
 class RadauStepper:
     """Advance x by fixed steps of Radau IIA; keeps the factorisation between calls."""
 
-    def __init__(self, rhs: Rhs, jac: Jac, n: int, tol: float = 1e-10, max_iter: int = 7,
+    def __init__(self, rhs: Rhs, jac: Jac, n: int, tol: float = 1e-10,
+                 max_iter: int = MAX_NEWTON_ITERATIONS,
                  dense: bool = False, refresh_cost: int | None = REFRESH_COST_ITERATIONS,
                  mass: np.ndarray | None = None, sparse_solver: Callable | None = None):
         self.rhs, self.jac, self.n = rhs, jac, n
@@ -159,24 +164,33 @@ class RadauStepper:
         self.stats["factorisations"] += 1
 
     def step(self, t: float, x: np.ndarray, h: float) -> np.ndarray:
-        """One step of size h from (t, x); returns x(t + h)."""
+        """One step of size h from (t, x); returns x(t + h).
+
+        A step whose Newton iteration fails is retried with factors made at (t, x) unless
+        its factors were made there already (the retry would repeat the same arithmetic),
+        then taken as two half steps; the factors of h made at (t, x) are kept for the steps
+        after them (the half steps need their own)."""
         if self._solvers is None or abs(self._h - h) > 1e-9 * h or self._stale:
             self._factor(t, x, h)
         try:
             return self._solve(t, x, h)
         except ConvergenceError:
-            self._factor(t, x, h)
-            try:
-                return self._solve(t, x, h)
-            except ConvergenceError:
-                pass
+            if self._factor_age > 0:  # factors from before this step: refresh and retry
+                self._factor(t, x, h)
+                try:
+                    return self._solve(t, x, h)
+                except ConvergenceError:
+                    pass
         half = 0.5 * h
         if half < 1e-9:
             raise ConvergenceError(f"Radau step failed at t = {t:.6f} s")
+        kept = self._solvers, self._h
         self.invalidate()
         xm = self.step(t, x, half)
         out = self.step(t + half, xm, half)
         self.invalidate()
+        self._solvers, self._h = kept  # made at (t, x): as good as any factors of h from before
+        self._stale, self._factor_age, self._fewest, self._extra = False, 0, 0, 0
         return out
 
     def increment(self, F: np.ndarray, Z: np.ndarray, h: float) -> np.ndarray:
@@ -232,6 +246,10 @@ class RadauStepper:
                 if rate >= 0.9:
                     break
                 eta = rate / (1.0 - rate)
+                # at this rate the iterations left cannot reach tol: fail now, not after them
+                # (Hairer & Wanner IV.8; a kink of a limiter inside the step does this)
+                if eta * err * rate ** (self.max_iter - 1 - it) > 1.0:
+                    break
             # converged when the estimated error left, eta * |dZ|, is within tol
             # (Hairer & Wanner IV.8 (8.10)); eta of the first iteration from the last step
             if eta * err <= 1.0:
