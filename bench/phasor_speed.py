@@ -47,7 +47,7 @@ def one_run(case: str, network: str, substeps: int | None, duration: float, tmp:
            "--overwrite", "--no-plot", "--quiet"]
     if substeps is not None:
         scen = tmp / f"substeps_{substeps}.toml"
-        scen.write_text(f"[control]\nplant_substeps = {substeps}\n")
+        scen.write_text(f"[control]\nplant_substeps = {substeps}\nphasor_substeps = {substeps}\n")
         cmd += ["--scenario", str(scen)]
     t0 = time.perf_counter()
     res = subprocess.run(cmd, capture_output=True, text=True)

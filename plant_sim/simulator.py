@@ -13,7 +13,7 @@ from plant_sim.disturbances import Disturbances, build_disturbances
 from plant_sim.integrate import RadauStepper
 from plant_sim.model import Plant, build_plant, jacobian, rhs, with_line_status
 from plant_sim.operating_limits import say_moved_limits
-from plant_sim.phasor import BranchEliminatedSolver, consistent_network, mass_diagonal
+from plant_sim.phasor import BranchEliminatedSolver, consistent_network, is_phasor, mass_diagonal
 from topology.case import Case
 
 
@@ -27,7 +27,9 @@ class PlantSimulator:
         self.x0 = self.x.copy()
         self.t = 0.0
         self.dist: Disturbances = build_disturbances(case)
-        self.substeps = int(substeps or case.control["plant_substeps"])
+        # integrator steps per period: the phasor network has no fast modes to follow
+        steps_key = "phasor_substeps" if is_phasor(case) else "plant_substeps"
+        self.substeps = int(substeps or case.control[steps_key])
         self._u = np.zeros(case.gens.n)
         self._pending_trips = list(self.dist.line_trips)
         self._breaks = self.dist.breakpoints()

@@ -219,7 +219,12 @@ TABLES: dict[str, tuple[Field, ...]] = {
         _f("area_period_s", NUM, "s", 0.1, "0.001..3600", "E-AGC area-agent period"),
         _f("system_period_s", NUM, "s", 1.0, "0.001..3600", "E-AGC coordinator period"),
         _f("agc_period_s", NUM, "s", 2.0, "0.001..3600", "conventional AGC cycle"),
-        _f("plant_substeps", int, "-", 4, "1..1000", "integrator steps per base period"),
+        _f("plant_substeps", int, "-", 4, "1..1000",
+           "integrator steps per base period with the dynamic network"),
+        _f("phasor_substeps", int, "-", 1, "1..1000",
+           "integrator steps per base period with the phasor network (no 190-1860 Hz network "
+           "modes to follow: on ACTIVSg2000 one step per 20 ms gives the nadir and settled "
+           "frequency of four to 1e-6 mHz; tests/test_scaling.py)"),
         _f("network", str, "", "dynamic", "",
            "network model: 'dynamic' (RL line, load and generator-branch currents and bus "
            "voltages as states, eqs. 2-3) or 'phasor' (quasi-static: the same elements as "
