@@ -68,6 +68,12 @@ def _eigenbasis() -> tuple[np.ndarray, np.ndarray, float, complex]:
 
 RADAU_T, RADAU_T_INV, RADAU_GAMMA, RADAU_MU = _eigenbasis()
 RADAU_STAGE_RESIDUAL = RADAU_A_INV.T @ RADAU_T_INV.T  # Z -> its part of the residual, times h
+# the transposes that multiply the (n, 3) stage arrays from the right, stored C-contiguous:
+# numpy multiplies a transposed (Fortran-ordered) 3 x 3 view by an (n, 3) array about 4 x
+# slower (95 against 22 us at n = 15254)
+_T_INV_T = np.ascontiguousarray(RADAU_T_INV.T)
+_T_T = np.ascontiguousarray(RADAU_T.T)
+_EXTRAPOLATE_T = np.ascontiguousarray(RADAU_EXTRAPOLATE.T)
 
 def sparse_lu(M: sp.spmatrix):
     """SuperLU factors of a stage matrix gamma/h - J (real or complex).
@@ -199,12 +205,12 @@ class RadauStepper:
         F - Z A^-T / h in the eigenbasis of A^-1 (one real and one complex n x n solve)."""
         solve_real, solve_complex = self._solvers
         MZ = Z if self.mass is None else self.mass * Z
-        R = F @ RADAU_T_INV.T - MZ @ (RADAU_STAGE_RESIDUAL / h)
+        R = F @ _T_INV_T - MZ @ (RADAU_STAGE_RESIDUAL / h)
         dW = np.empty_like(Z)
         dW[:, 0] = solve_real(R[:, 0])
         w = solve_complex(R[:, 1] + 1j * R[:, 2])
         dW[:, 1], dW[:, 2] = w.real, w.imag
-        return dW @ RADAU_T.T
+        return dW @ _T_T
 
     def _count_iterations(self, iterations: int) -> None:
         """Book a converged step's iterations against the current factors; mark them stale
@@ -224,7 +230,7 @@ class RadauStepper:
         ts = t + np.minimum(RADAU_C, 1.0 - 1e-9) * h
         if self._z_prev is not None and self._z_prev.shape == (n, 3):
             # predictor: the last step's collocation polynomial, extrapolated (same h)
-            Z = self._z_prev @ RADAU_EXTRAPOLATE.T - self._z_prev[:, 2:3]
+            Z = self._z_prev @ _EXTRAPOLATE_T - self._z_prev[:, 2:3]
         else:
             f0 = self.rhs(t, x[:, None], np.array([t]))[:, 0]
             self.stats["rhs_calls"] += 1
