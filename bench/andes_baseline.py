@@ -44,18 +44,21 @@ def run_once(andes: Any, rpath: str, tf: float) -> dict[str, Any]:
     if not ss.PFlow.run():
         raise RuntimeError(f"power flow did not converge for {rpath}")
     t2 = time.perf_counter()
+    c2 = time.process_time()  # CPU of every thread of the process (BLAS, KLU)
     ss.TDS.config.tf = tf
     ss.TDS.config.no_tqdm = 1  # the progress bar writes to stdout; numerics unaffected
     ok = ss.TDS.run()
     tg = ss.Toggle  # scheduled switching events shipped with the case
     events = [f"{d}@{t:g}s" for d, t, u in zip(tg.dev.v, tg.t.v, tg.u.v, strict=True) if u > 0]
     t3 = time.perf_counter()
+    c3 = time.process_time()
     if not ok:
         raise RuntimeError(f"TDS failed for {rpath} at t={float(ss.dae.t):.4f} s")
     return {
         "setup_s": t1 - t0,
         "pflow_s": t2 - t1,
         "tds_s": t3 - t2,  # TDS.run wall time: TDS init + integration loop
+        "tds_cpu_s": c3 - c2,  # its CPU time
         "tds_loop_s": float(ss.TDS.exec_time),  # ANDES's own timer: integration loop only
         "steps": int(ss.dae.kcount),
         "t_end": float(ss.dae.t),
@@ -106,6 +109,7 @@ def main() -> int:
             out[f"{name}_warmup_s"] = time.perf_counter() - t0
             runs = [run_once(andes, rpath, args.tf) for _ in range(max(1, args.repeat))]
             out[f"{name}_{tag}_tds_s"] = min(r["tds_s"] for r in runs)
+            out[f"{name}_{tag}_tds_cpu_s"] = min(r["tds_cpu_s"] for r in runs)
             out[f"{name}_tds_loop_s"] = min(r["tds_loop_s"] for r in runs)
             out[f"{name}_setup_s"] = min(r["setup_s"] for r in runs)
             out[f"{name}_pflow_s"] = min(r["pflow_s"] for r in runs)

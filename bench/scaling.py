@@ -2,11 +2,13 @@
 
 For each case, each in a fresh process and timed as a whole process:
   * plant: the plant alone (PlantSimulator.advance over the duration, inputs held at zero,
-    no recording), in-process wall per simulated second: the part comparable with ANDES's
-    time-domain simulation, which has no controllers and no messages;
+    no recording), in-process wall and CPU per simulated second, with each network: the
+    part comparable with ANDES's time-domain simulation, which has no controllers and no
+    messages;
   * simulate: ``eagc simulate CASE --control eagc --no-plot``: every unit's agent, the area
     agents and the coordinator in the one process, every message recorded; its in-process
-    wall (``summary.json`` wall_s) and the whole process's;
+    wall (``summary.json`` wall_s) and the whole process's wall and CPU seconds (a shared
+    machine's wall time measures the other jobs too);
 and, in the same run, ANDES's 20 s time-domain simulation of its GB network
 (GBnetwork.xlsx, bench/andes_baseline.py) when a Python with ANDES is given (--andes-python
 or ANDES_PYTHON; bench/andes_setup.sh makes one). Ratios are against ANDES's TDS wall scaled
@@ -63,47 +65,56 @@ def has_phasor() -> bool:
     return "--network" in out.stdout
 
 
-def plant_only(case_arg: str, duration: float, scenario: str) -> dict:
-    """(child) The plant alone over ``duration`` with inputs at zero; wall and sizes."""
+def plant_only(case_arg: str, duration: float, scenario: str, network: str) -> dict:
+    """(child) The plant alone over ``duration`` with inputs at zero; wall, CPU and sizes."""
     import numpy as np
 
+    from plant_sim.phasor import with_network
     from plant_sim.simulator import PlantSimulator
     from topology import load_case
     from topology.periods import periods_of
 
     t0 = time.perf_counter()
-    case = load_case(case_arg, scenario)
+    case = with_network(load_case(case_arg, scenario), network)
     sim = PlantSimulator(case)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     tick = periods_of(case).tick
     u = np.zeros(case.gens.n)
     n_ticks = round(duration / tick)
     for _ in range(n_ticks):
         sim.advance(u, tick)
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), time.process_time()
     return {"buses": len(case.buses.ids), "units": int(case.gens.n), "states": int(sim.plant.n),
-            "build_s": t1 - t0, "plant_s": t2 - t1, "stats": dict(sim.stepper.stats)}
+            "build_s": t1 - t0, "plant_s": t2 - t1, "plant_cpu_s": c2 - c1,
+            "substeps": sim.substeps, "stats": dict(sim.stepper.stats)}
 
 
-def run_child(args: list[str]) -> tuple[subprocess.CompletedProcess, float]:
+def run_child(args: list[str]) -> tuple[subprocess.CompletedProcess, float, float]:
+    """Run a child to its end: (result, wall s, CPU s of the child)."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     out = subprocess.run(args, capture_output=True, text=True, cwd=REPO,
                          env={**os.environ, "PYTHONPATH": str(REPO)})
-    return out, time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return out, wall, cpu
 
 
 def measure_case(label: str, case_arg: str, network: str, duration: float, scenario: str
                  ) -> dict:
     row: dict = {"case": label, "network": network}
-    if network == "dynamic":
-        say(f"{label}: plant alone, {duration:g} s")
-        out, whole = run_child([sys.executable, str(HERE / "scaling.py"), "--plant-only",
-                                case_arg, "--duration", str(duration), "--scenario", scenario])
-        if out.returncode != 0:
-            row["error"] = (out.stderr.strip().splitlines() or ["failed"])[-1]
-            return row
-        row.update(json.loads(out.stdout.strip().splitlines()[-1]))
-        row["plant_whole_s"] = whole
+    say(f"{label}: plant alone, {network} network, {duration:g} s")
+    out, whole, _ = run_child([sys.executable, str(HERE / "scaling.py"), "--plant-only",
+                               case_arg, "--duration", str(duration), "--scenario", scenario,
+                               "--plant-network", network])
+    if out.returncode != 0:
+        row["error"] = (out.stderr.strip().splitlines() or ["failed"])[-1]
+        return row
+    row.update(json.loads(out.stdout.strip().splitlines()[-1]))
+    row["plant_whole_s"] = whole
     say(f"{label}: eagc simulate --control eagc --network {network}, {duration:g} s")
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, "-m", "eagc.cli", "simulate", case_arg, "--control", "eagc",
@@ -111,13 +122,14 @@ def measure_case(label: str, case_arg: str, network: str, duration: float, scena
                "--quiet", "--scenario", scenario]
         if network != "dynamic":
             cmd += ["--network", network]
-        out, whole = run_child(cmd)
+        out, whole, cpu = run_child(cmd)
         if out.returncode != 0:
             row["error"] = (out.stderr.strip().splitlines() or ["failed"])[-1]
             return row
         summary = json.loads((Path(tmp) / "run" / "summary.json").read_text())
     row["simulate_inprocess_s"] = float(summary["wall_s"])
     row["simulate_whole_s"] = whole
+    row["simulate_whole_cpu_s"] = cpu
     return row
 
 
@@ -142,11 +154,14 @@ def table(rows: list[dict], gb: dict | None, duration: float, notes: list[str],
           scenario: str) -> str:
     tag = f"{duration:g}s"
     base = gb[f"gb_{tag}_tds_s"] if gb else None
-    lines = [f"Simulated {duration:g} s per run (scenario {Path(scenario).name}); walls in s "
-             "per simulated second (ratio: against ANDES's GB TDS in the same run).", ""]
-    lines += ["| case | network | buses | units | states | plant s/s | simulate in-process s/s "
-              "| simulate whole process s | ratio plant / ANDES | ratio simulate / ANDES |",
-              "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = [f"Simulated {duration:g} s per run (scenario {Path(scenario).name}); walls and CPU "
+             "in s per simulated second (ratio: walls against ANDES's GB TDS in the same run); "
+             "steps / iterations / factorisations of the plant alone.", ""]
+    lines += ["| case | network | buses | units | states | steps per period | plant s/s "
+              "(CPU) | steps / Newton / factors | simulate in-process s/s | simulate whole "
+              "process s (CPU) | ratio plant / ANDES | ratio simulate / ANDES |",
+              "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+
     def per_s(r: dict, key: str) -> str:
         return f"{r[key] / duration:.3f}" if key in r else "—"
 
@@ -155,18 +170,28 @@ def table(rows: list[dict], gb: dict | None, duration: float, notes: list[str],
 
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['case']} | {r['network']} | | | | error: {r['error']} | | | | |")
+            lines.append(f"| {r['case']} | {r['network']} | | | | | error: {r['error']} "
+                         "| | | | | |")
             continue
-        whole = f"{r['simulate_whole_s']:.1f}" if "simulate_whole_s" in r else "—"
+        whole = (f"{r['simulate_whole_s']:.1f} ({r['simulate_whole_cpu_s']:.1f})"
+                 if "simulate_whole_s" in r else "—")
+        plant = (f"{per_s(r, 'plant_s')} ({per_s(r, 'plant_cpu_s')})" if "plant_s" in r
+                 else "—")
+        st = r.get("stats", {})
+        counts = (f"{st['steps']} / {st['newton_iterations']} / {st['factorisations']}" if st
+                  else "—")
         lines.append(f"| {r['case']} | {r['network']} | {r.get('buses', '')} | "
-                     f"{r.get('units', '')} | {r.get('states', '')} | {per_s(r, 'plant_s')} | "
-                     f"{per_s(r, 'simulate_inprocess_s')} | {whole} | {ratio(r, 'plant_s')} | "
-                     f"{ratio(r, 'simulate_inprocess_s')} |")
+                     f"{r.get('units', '')} | {r.get('states', '')} | {r.get('substeps', '')} | "
+                     f"{plant} | {counts} | {per_s(r, 'simulate_inprocess_s')} | {whole} | "
+                     f"{ratio(r, 'plant_s')} | {ratio(r, 'simulate_inprocess_s')} |")
     if gb:
+        cpu = gb.get(f"gb_{tag}_tds_cpu_s")
         lines += ["", f"ANDES {gb['andes_version']} GBnetwork.xlsx ({gb['gb_n_bus']} buses, "
                   f"{gb['gb_method']}, h = {gb['gb_h']:.4g} s, {gb['gb_steps']} steps, events "
                   f"{', '.join(gb['gb_events'])}): TDS {base:.2f} s for {duration:g} s "
-                  f"({base / duration:.3f} s/s), setup {gb['gb_setup_s']:.2f} s."]
+                  f"({base / duration:.3f} s/s)"
+                  + (f", {cpu:.2f} s CPU" if cpu is not None else "")
+                  + f", setup {gb['gb_setup_s']:.2f} s."]
     lines += [f"Note: {n}" for n in notes]
     return "\n".join(lines) + "\n"
 
@@ -215,9 +240,11 @@ def main() -> int:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--figure", type=Path, default=REPO / "docs" / "figures" / "scaling.png")
     ap.add_argument("--plant-only", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--plant-network", default="dynamic", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.plant_only:
-        print(json.dumps(plant_only(args.plant_only, args.duration, args.scenario)))
+        print(json.dumps(plant_only(args.plant_only, args.duration, args.scenario,
+                                    args.plant_network)))
         return 0
     nets = [n for n in args.network.split(",") if n]
     for n in nets:
