@@ -20,6 +20,7 @@ carries M Z and the Newton matrices become gamma/h M - J and mu/h M - J.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 import scipy.sparse as sp
@@ -110,16 +111,24 @@ Rhs = Callable[[float, np.ndarray, np.ndarray], np.ndarray]  # f(t, X (n,3), t_s
 Jac = Callable[[float, np.ndarray], sp.spmatrix]
 
 
+class PairSolver(Protocol):
+    """Factors both Radau stage matrices of a DAE M x' = f(x) at once."""
+
+    def pair(self, J: sp.spmatrix, mass: np.ndarray, real_shift: float, complex_shift: complex
+             ) -> tuple[Callable, Callable]: ...
+
+
 class RadauStepper:
     """Advance x by fixed steps of Radau IIA; keeps the factorisation between calls."""
 
     def __init__(self, rhs: Rhs, jac: Jac, n: int, tol: float = 1e-10,
                  max_iter: int = MAX_NEWTON_ITERATIONS,
                  dense: bool = False, refresh_cost: int | None = REFRESH_COST_ITERATIONS,
-                 mass: np.ndarray | None = None, sparse_solver: Callable | None = None):
+                 mass: np.ndarray | None = None, sparse_solver: PairSolver | None = None):
         self.rhs, self.jac, self.n = rhs, jac, n
-        # sparse_solver(K, dtype) -> solve of K y = r, for the Newton matrices K (None: an
-        # LU of K; plant_sim.phasor eliminates the network's branch currents first)
+        # sparse_solver.pair(J, mass, gamma/h, mu/h) -> the solves of (gamma/h M - J) y = r
+        # and (mu/h M - J) y = r (None: LUs of both; plant_sim.phasor eliminates the
+        # network's branch currents first)
         self.sparse_solver = sparse_solver
         # diagonal of M (None: M = I, an ODE); as a column to scale the stages
         self.mass = None if mass is None else np.asarray(mass, float)[:, None]
@@ -158,8 +167,8 @@ class RadauStepper:
                    else sp.diags(self.mass[:, 0], format="csc"))
             J = sp.csc_matrix(J)
             if self.sparse_solver is not None:
-                self._solvers = (self.sparse_solver(RADAU_GAMMA / h * eye - J, float),
-                                 self.sparse_solver(RADAU_MU / h * eye - J, complex))
+                self._solvers = self.sparse_solver.pair(J, self.mass[:, 0], RADAU_GAMMA / h,
+                                                        RADAU_MU / h)
             else:
                 self._solvers = (sparse_lu(RADAU_GAMMA / h * eye - J).solve,
                                  sparse_lu((RADAU_MU / h * eye - J).astype(complex)).solve)

@@ -160,11 +160,29 @@ class BranchEliminatedSolver:
         self.n = lay.n
 
     def __call__(self, K, dtype=float):
+        """The solve of K y = r for one matrix K."""
         import scipy.sparse as sp
 
-        from plant_sim.integrate import sparse_lu
+        return self._solver(*self._eliminate(sp.csr_matrix(K, dtype=dtype)), None)
 
-        K = sp.csr_matrix(K, dtype=dtype)
+    def pair(self, J, mass: np.ndarray, real_shift: float, complex_shift: complex):
+        """The solves of (real_shift M - J) y = r and (complex_shift M - J) y = r (the Radau
+        stage matrices) with the branches eliminated once: M is zero on the branch rows, so
+        the shift enters only the reduced system's diagonal and B^-1, K_rb and B^-1 K_br
+        are the same real matrices for both."""
+        import scipy.sparse as sp
+
+        if np.any(mass[self.b] != 0.0):
+            raise ValueError("branch rows must be algebraic (zero mass) to be eliminated")
+        Binv, Krb, BK, red = self._eliminate(-sp.csr_matrix(J, dtype=float))
+        m_r = sp.diags(mass[self.r], format="csr")
+        return (self._solver(Binv, Krb, BK, red, real_shift * m_r),
+                self._solver(Binv, Krb, BK, red.astype(complex), complex_shift * m_r))
+
+    def _eliminate(self, K):
+        """(B^-1, K_rb, B^-1 K_br, K_rr - K_rb B^-1 K_br) of K (CSR)."""
+        import scipy.sparse as sp
+
         d, q, b, r = self.d, self.q, self.b, self.r
         m = len(d)
         # the 2 x 2 block [[a, c], [e, f]] of each branch, inverted in closed form
@@ -177,11 +195,17 @@ class BranchEliminatedSolver:
         Binv = sp.csr_matrix((np.concatenate([f, -c, -e, a]) / np.tile(det, 4),
                               (np.concatenate([k, k, k + m, k + m]),
                                np.concatenate([k, k + m, k, k + m]))), shape=(2 * m, 2 * m))
-        Kbr = K[b][:, r]
-        Krb = K[r][:, b]
-        BK = (Binv @ Kbr).tocsr()
-        red = (K[r][:, r] - Krb @ BK).tocsc()
-        lu = sparse_lu(red)
+        Kb, Kr = K[b], K[r]
+        Krb = Kr[:, b].tocsr()
+        BK = (Binv @ Kb[:, r]).tocsr()
+        return Binv, Krb, BK, Kr[:, r] - Krb @ BK
+
+    def _solver(self, Binv, Krb, BK, red, shift):
+        """The solve of K y = r from K's elimination (plus ``shift`` on the reduced system)."""
+        from plant_sim.integrate import sparse_lu
+
+        lu = sparse_lu((red if shift is None else red + shift).tocsc())
+        b, r = self.b, self.r
 
         def solve(rhs_: np.ndarray) -> np.ndarray:
             y = Binv @ rhs_[b]

@@ -150,3 +150,30 @@ def test_phasor_network_one_step_per_period_equals_four(tmp_path):
     assert abs(f1[-1] - f4[-1]) <= 1e-4
     assert np.abs(one.traj["omega"] - four.traj["omega"]).max() <= 1e-8
     assert np.abs(one.traj["p_e"] - four.traj["p_e"]).max() <= 2e-7
+
+
+def test_branch_elimination_of_both_stage_matrices_at_once():
+    """kundur_two_area, phasor: ``pair`` eliminates the branches once for the real and the
+    complex Radau matrices gamma/h M - J and mu/h M - J; each solve satisfies its whole
+    system to round-off and equals a pivoted factorisation of it."""
+    from plant_sim.model import build_plant, jacobian
+    from plant_sim.phasor import BranchEliminatedSolver, mass_diagonal, with_network
+
+    case = with_network(load_case("kundur_two_area"), "phasor")
+    p, x0 = build_plant(case)
+    J = sp.csc_matrix(jacobian(p, x0, np.ones(case.loads.n), np.ones(case.res.n)))
+    mass = mass_diagonal(p)
+    h = 0.02
+    solves = BranchEliminatedSolver(p.lay).pair(J, mass, RADAU_GAMMA / h, RADAU_MU / h)
+    rng = np.random.default_rng(2)
+    for shift, solve in zip((RADAU_GAMMA / h, RADAU_MU / h), solves, strict=True):
+        K = sp.csc_matrix(shift * sp.diags(mass) - J, dtype=type(shift))
+        r = rng.standard_normal(p.n) + (1j * rng.standard_normal(p.n) if K.dtype.kind == "c"
+                                        else 0.0)
+        y = solve(r)
+        assert y.dtype == K.dtype
+        assert np.max(np.abs(K @ y - r)) < 1e-9 * np.max(np.abs(r)) * max(1.0, abs(K).max())
+        y0 = spla.splu(K).solve(r)
+        assert np.max(np.abs(y - y0)) < 1e-9 * np.max(np.abs(y0))
+    with np.testing.assert_raises(ValueError):  # a branch with a derivative is not eliminated
+        BranchEliminatedSolver(p.lay).pair(J, np.ones(p.n), RADAU_GAMMA / h, RADAU_MU / h)
