@@ -176,8 +176,11 @@ class BranchEliminatedSolver:
             raise ValueError("branch rows must be algebraic (zero mass) to be eliminated")
         Binv, Krb, BK, red = self._eliminate(-sp.csr_matrix(J, dtype=float))
         m_r = sp.diags(mass[self.r], format="csr")
+        # the complex solve's matrices complex too: a real matrix times a complex vector is
+        # up-cast on every product
         return (self._solver(Binv, Krb, BK, red, real_shift * m_r),
-                self._solver(Binv, Krb, BK, red.astype(complex), complex_shift * m_r))
+                self._solver(*(M.astype(complex) for M in (Binv, Krb, BK, red)),
+                             complex_shift * m_r))
 
     def _eliminate(self, K):
         """(B^-1, K_rb, B^-1 K_br, K_rr - K_rb B^-1 K_br) of K (CSR)."""
