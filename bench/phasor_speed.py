@@ -1,7 +1,8 @@
 """Whole-process wall time of ``eagc simulate CASE --control eagc --duration 20`` with the
 dynamic and the phasor network (``--network``), each also at one integrator step per base
-period (``plant_substeps = 1``, what the shipped cases use; MATPOWER files get the default
-4). Results go to docs/results.md (dynamic vs phasor).
+period (``plant_substeps = phasor_substeps = 1``, what the shipped cases use; MATPOWER files
+get the defaults: 4 steps with the dynamic network, 1 with the phasor one). Results go to
+docs/results.md (dynamic vs phasor).
 
 CASE: shipped names or paths; MATPOWER files by name are looked up in the ``matpower``
 package's data folder. Each figure is one run (a loaded machine makes repeats no better).
