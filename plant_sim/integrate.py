@@ -217,7 +217,9 @@ class RadauStepper:
         R = F @ _T_INV_T - MZ @ (RADAU_STAGE_RESIDUAL / h)
         dW = np.empty_like(Z)
         dW[:, 0] = solve_real(R[:, 0])
-        w = solve_complex(R[:, 1] + 1j * R[:, 2])
+        r = np.empty(len(R), complex)  # R[:, 1] + i R[:, 2], without two temporaries
+        r.real, r.imag = R[:, 1], R[:, 2]
+        w = solve_complex(r)
         dW[:, 1], dW[:, 2] = w.real, w.imag
         return dW @ _T_T
 
@@ -255,7 +257,7 @@ class RadauStepper:
             dZ = self.increment(F, Z, h)
             Z += dZ
             self.stats["newton_iterations"] += 1
-            err = (np.abs(dZ) * inv_scale).max()
+            err = np.multiply(np.abs(dZ, out=dZ), inv_scale, out=dZ).max()  # dZ is spent
             if it > 0:
                 rate = err / prev  # contraction of simplified Newton
                 if rate >= 0.9:
