@@ -6,10 +6,11 @@ equations are solved by simplified Newton with the analytic Jacobian J, in the
 eigenbasis of A_rk^-1 (Hairer & Wanner, Solving ODEs II, IV.8): the 3n x 3n system
 I - h (A_rk kron J) splits into one real n x n system (gamma/h - J) and one complex
 (mu/h - J), with the same iterates. Their factors (dense inverses for small plants, sparse
-LU otherwise) are kept across steps and refreshed when Newton fails or needs 3 or more
-iterations on 4 steps in a row with factors from before them (REFRESH_ITERATIONS,
-REFRESH_SLOW_STEPS), after a topology
-event, or when the step changes.
+LU otherwise) are kept across steps and refreshed when Newton fails, once the iterations
+that the steps since the factorisation took beyond the fewest any of them needed add up to
+the cost of a factorisation (REFRESH_COST_ITERATIONS: stale factors cost an iteration or two
+on every step, a refresh costs a fixed amount, so this spends at most twice the better of
+the two), after a topology event, or when the step changes.
 
 With a diagonal mass matrix M (``mass``: M x' = f(x), zeros on algebraic rows, the phasor
 network of plant_sim.phasor) the same scheme solves the index-1 DAE: the stage residual
@@ -19,6 +20,7 @@ carries M Z and the Newton matrices become gamma/h M - J and mu/h M - J.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 import scipy.sparse as sp
@@ -68,6 +70,12 @@ def _eigenbasis() -> tuple[np.ndarray, np.ndarray, float, complex]:
 
 RADAU_T, RADAU_T_INV, RADAU_GAMMA, RADAU_MU = _eigenbasis()
 RADAU_STAGE_RESIDUAL = RADAU_A_INV.T @ RADAU_T_INV.T  # Z -> its part of the residual, times h
+# the transposes that multiply the (n, 3) stage arrays from the right, stored C-contiguous:
+# numpy multiplies a transposed (Fortran-ordered) 3 x 3 view by an (n, 3) array about 4 x
+# slower (95 against 22 us at n = 15254)
+_T_INV_T = np.ascontiguousarray(RADAU_T_INV.T)
+_T_T = np.ascontiguousarray(RADAU_T.T)
+_EXTRAPOLATE_T = np.ascontiguousarray(RADAU_EXTRAPOLATE.T)
 
 def sparse_lu(M: sp.spmatrix):
     """SuperLU factors of a stage matrix gamma/h - J (real or complex).
@@ -88,26 +96,40 @@ def sparse_lu(M: sp.spmatrix):
         return spla.splu(M)
 
 
-# a step that needs this many simplified-Newton iterations with factors made before it has
-# them refreshed for the next (a disturbance or the trajectory moved J): a factorisation
-# costs about as much as 10-20 iterations of a large plant, and a stale J costs 1-2 extra
-# iterations on every step after, for as long as the run goes on
-REFRESH_ITERATIONS = 3
-REFRESH_SLOW_STEPS = 4  # ... on this many steps in a row (one slow step is the trajectory's)
+# what a refresh of the factors (Jacobian and both LUs) costs, in simplified-Newton
+# iterations of the same plant: measured 13-16 on ACTIVSg2000 (dynamic and phasor), about 10
+# on ieee39. A stale J costs 1-2 extra iterations on every step after, for as long as the run
+# goes on; the factors are refreshed once the extra iterations since they were made (beyond
+# the fewest a step took with them) reach this cost: a rent-or-buy rule that never spends
+# more than twice the better choice. An iteration count, not a timer: runs stay repeatable.
+REFRESH_COST_ITERATIONS = 12
+# simplified-Newton iterations a step may take before it is retried or halved; a step that
+# contracts too slowly to get there stops early, so a high cap costs only the steps that need
+# it: a failed step costs 2-3 factorisations and about 20 iterations more
+MAX_NEWTON_ITERATIONS = 10
 
 Rhs = Callable[[float, np.ndarray, np.ndarray], np.ndarray]  # f(t, X (n,3), t_stages) -> (n,3)
 Jac = Callable[[float, np.ndarray], sp.spmatrix]
 
 
+class PairSolver(Protocol):
+    """Factors both Radau stage matrices of a DAE M x' = f(x) at once."""
+
+    def pair(self, J: sp.spmatrix, mass: np.ndarray, real_shift: float, complex_shift: complex
+             ) -> tuple[Callable, Callable]: ...
+
+
 class RadauStepper:
     """Advance x by fixed steps of Radau IIA; keeps the factorisation between calls."""
 
-    def __init__(self, rhs: Rhs, jac: Jac, n: int, tol: float = 1e-10, max_iter: int = 7,
-                 dense: bool = False, refresh_iterations: int | None = REFRESH_ITERATIONS,
-                 mass: np.ndarray | None = None, sparse_solver: Callable | None = None):
+    def __init__(self, rhs: Rhs, jac: Jac, n: int, tol: float = 1e-10,
+                 max_iter: int = MAX_NEWTON_ITERATIONS,
+                 dense: bool = False, refresh_cost: int | None = REFRESH_COST_ITERATIONS,
+                 mass: np.ndarray | None = None, sparse_solver: PairSolver | None = None):
         self.rhs, self.jac, self.n = rhs, jac, n
-        # sparse_solver(K, dtype) -> solve of K y = r, for the Newton matrices K (None: an
-        # LU of K; plant_sim.phasor eliminates the network's branch currents first)
+        # sparse_solver.pair(J, mass, gamma/h, mu/h) -> the solves of (gamma/h M - J) y = r
+        # and (mu/h M - J) y = r (None: LUs of both; plant_sim.phasor eliminates the
+        # network's branch currents first)
         self.sparse_solver = sparse_solver
         # diagonal of M (None: M = I, an ODE); as a column to scale the stages
         self.mass = None if mass is None else np.asarray(mass, float)[:, None]
@@ -117,12 +139,14 @@ class RadauStepper:
         self._h = None
         self._z_prev: np.ndarray | None = None  # last step's stage increments (predictor)
         self._eta = 1.0  # estimated rate factor theta/(1-theta) of the last Newton solve
-        # refresh the factors before the next step once a step needed this many iterations
-        # with factors older than that step (None: only on failure, events and a new h)
-        self.refresh_iterations = refresh_iterations
+        # refresh the factors before the next step once the steps since they were made took
+        # this many iterations beyond the fewest any of them took (None: only on failure,
+        # events and a new h)
+        self.refresh_cost = refresh_cost
         self._stale = False
         self._factor_age = 0  # steps taken since the factors were made
-        self._slow_steps = 0  # consecutive steps that needed refresh_iterations or more
+        self._fewest = 0  # fewest iterations a step took with the current factors
+        self._extra = 0  # iterations beyond _fewest summed over the steps since the factors
         self.stats = {"steps": 0, "newton_iterations": 0, "factorisations": 0, "rhs_calls": 0}
 
     def end_derivative(self) -> np.ndarray | None:
@@ -153,36 +177,45 @@ class RadauStepper:
                    else sp.diags(self.mass[:, 0], format="csc"))
             J = sp.csc_matrix(J)
             if self.sparse_solver is not None:
-                self._solvers = (self.sparse_solver(RADAU_GAMMA / h * eye - J, float),
-                                 self.sparse_solver(RADAU_MU / h * eye - J, complex))
+                self._solvers = self.sparse_solver.pair(J, self.mass[:, 0], RADAU_GAMMA / h,
+                                                        RADAU_MU / h)
             else:
                 self._solvers = (sparse_lu(RADAU_GAMMA / h * eye - J).solve,
                                  sparse_lu((RADAU_MU / h * eye - J).astype(complex)).solve)
         if self._h is not None and abs(self._h - h) > 1e-9 * h:
             self._z_prev = None
         self._h = h
-        self._stale, self._factor_age, self._slow_steps = False, 0, 0
+        self._stale, self._factor_age, self._fewest, self._extra = False, 0, 0, 0
         self.stats["factorisations"] += 1
 
     def step(self, t: float, x: np.ndarray, h: float) -> np.ndarray:
-        """One step of size h from (t, x); returns x(t + h)."""
+        """One step of size h from (t, x); returns x(t + h).
+
+        A step whose Newton iteration fails is retried with factors made at (t, x) unless
+        its factors were made there already (the retry would repeat the same arithmetic),
+        then taken as two half steps; the factors of h made at (t, x) are kept for the steps
+        after them (the half steps need their own)."""
         if self._solvers is None or abs(self._h - h) > 1e-9 * h or self._stale:
             self._factor(t, x, h)
         try:
             return self._solve(t, x, h)
         except ConvergenceError:
-            self._factor(t, x, h)
-            try:
-                return self._solve(t, x, h)
-            except ConvergenceError:
-                pass
+            if self._factor_age > 0:  # factors from before this step: refresh and retry
+                self._factor(t, x, h)
+                try:
+                    return self._solve(t, x, h)
+                except ConvergenceError:
+                    pass
         half = 0.5 * h
         if half < 1e-9:
             raise ConvergenceError(f"Radau step failed at t = {t:.6f} s")
+        kept = self._solvers, self._h
         self.invalidate()
         xm = self.step(t, x, half)
         out = self.step(t + half, xm, half)
         self.invalidate()
+        self._solvers, self._h = kept  # made at (t, x): as good as any factors of h from before
+        self._stale, self._factor_age, self._fewest, self._extra = False, 0, 0, 0
         return out
 
     def increment(self, F: np.ndarray, Z: np.ndarray, h: float) -> np.ndarray:
@@ -191,12 +224,25 @@ class RadauStepper:
         F - Z A^-T / h in the eigenbasis of A^-1 (one real and one complex n x n solve)."""
         solve_real, solve_complex = self._solvers
         MZ = Z if self.mass is None else self.mass * Z
-        R = F @ RADAU_T_INV.T - MZ @ (RADAU_STAGE_RESIDUAL / h)
+        R = F @ _T_INV_T - MZ @ (RADAU_STAGE_RESIDUAL / h)
         dW = np.empty_like(Z)
         dW[:, 0] = solve_real(R[:, 0])
-        w = solve_complex(R[:, 1] + 1j * R[:, 2])
+        r = np.empty(len(R), complex)  # R[:, 1] + i R[:, 2], without two temporaries
+        r.real, r.imag = R[:, 1], R[:, 2]
+        w = solve_complex(r)
         dW[:, 1], dW[:, 2] = w.real, w.imag
-        return dW @ RADAU_T.T
+        return dW @ _T_T
+
+    def _count_iterations(self, iterations: int) -> None:
+        """Book a converged step's iterations against the current factors; mark them stale
+        once the extra iterations they have cost reach the cost of new ones."""
+        self._factor_age += 1
+        if self._factor_age == 1 or iterations < self._fewest:
+            # (a lower floor: the iterations booked as extra so far stay booked)
+            self._fewest = iterations
+        self._extra += iterations - self._fewest
+        if self.refresh_cost is not None and self._extra >= self.refresh_cost:
+            self._stale = True  # a Jacobian from before these steps slows Newton down
 
     def _solve(self, t: float, x: np.ndarray, h: float) -> np.ndarray:
         n = self.n
@@ -205,7 +251,7 @@ class RadauStepper:
         ts = t + RADAU_C_INSIDE * h
         if self._z_prev is not None and self._z_prev.shape == (n, 3):
             # predictor: the last step's collocation polynomial, extrapolated (same h)
-            Z = self._z_prev @ RADAU_EXTRAPOLATE.T - self._z_prev[:, 2:3]
+            Z = self._z_prev @ _EXTRAPOLATE_T - self._z_prev[:, 2:3]
         else:
             f0 = self.rhs(t, x[:, None], np.array([t]))[:, 0]
             self.stats["rhs_calls"] += 1
@@ -221,21 +267,21 @@ class RadauStepper:
             dZ = self.increment(F, Z, h)
             Z += dZ
             self.stats["newton_iterations"] += 1
-            err = (np.abs(dZ) * inv_scale).max()
+            err = np.multiply(np.abs(dZ, out=dZ), inv_scale, out=dZ).max()  # dZ is spent
             if it > 0:
                 rate = err / prev  # contraction of simplified Newton
                 if rate >= 0.9:
                     break
                 eta = rate / (1.0 - rate)
+                # at this rate the iterations left cannot reach tol: fail now, not after them
+                # (Hairer & Wanner IV.8; a kink of a limiter inside the step does this)
+                if eta * err * rate ** (self.max_iter - 1 - it) > 1.0:
+                    break
             # converged when the estimated error left, eta * |dZ|, is within tol
             # (Hairer & Wanner IV.8 (8.10)); eta of the first iteration from the last step
             if eta * err <= 1.0:
                 self.stats["steps"] += 1
-                self._factor_age += 1
-                slow = self.refresh_iterations is not None and it + 1 >= self.refresh_iterations
-                self._slow_steps = self._slow_steps + 1 if slow else 0
-                if self._slow_steps >= REFRESH_SLOW_STEPS and self._factor_age > 1:
-                    self._stale = True  # a Jacobian from before these steps slows Newton down
+                self._count_iterations(it + 1)
                 self._z_prev, self._z_h = Z, h
                 self._eta = max(eta, 1e-2) ** 0.8
                 return x + Z[:, 2]

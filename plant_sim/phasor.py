@@ -148,7 +148,9 @@ class BranchEliminatedSolver:
     network's rows, s = gamma/h or mu/h): the branch currents are eliminated first (their
     2 x 2 blocks inverted in closed form), which leaves the bus voltages coupled through the
     network's Y-bus pattern and the differential states; that smaller system is LU-factorised
-    (sparse). The same solution as a factorisation of K, with a third of the unknowns."""
+    (sparse, the dynamic network's symmetric-mode ordering, plant_sim.integrate.sparse_lu:
+    on ACTIVSg2000 94 k entries in L + U against COLAMD's 170 k, each solve about 1.3 x
+    faster). The same solution as a factorisation of K, with a third of the unknowns."""
 
     def __init__(self, lay: Layout):
         d, q = branch_current_pairs(lay)
@@ -158,10 +160,32 @@ class BranchEliminatedSolver:
         self.n = lay.n
 
     def __call__(self, K, dtype=float):
+        """The solve of K y = r for one matrix K."""
         import scipy.sparse as sp
-        import scipy.sparse.linalg as spla
 
-        K = sp.csr_matrix(K, dtype=dtype)
+        return self._solver(*self._eliminate(sp.csr_matrix(K, dtype=dtype)), None)
+
+    def pair(self, J, mass: np.ndarray, real_shift: float, complex_shift: complex):
+        """The solves of (real_shift M - J) y = r and (complex_shift M - J) y = r (the Radau
+        stage matrices) with the branches eliminated once: M is zero on the branch rows, so
+        the shift enters only the reduced system's diagonal and B^-1, K_rb and B^-1 K_br
+        are the same real matrices for both."""
+        import scipy.sparse as sp
+
+        if np.any(mass[self.b] != 0.0):
+            raise ValueError("branch rows must be algebraic (zero mass) to be eliminated")
+        Binv, Krb, BK, red = self._eliminate(-sp.csr_matrix(J, dtype=float))
+        m_r = sp.diags(mass[self.r], format="csr")
+        # the complex solve's matrices complex too: a real matrix times a complex vector is
+        # up-cast on every product
+        return (self._solver(Binv, Krb, BK, red, real_shift * m_r),
+                self._solver(*(M.astype(complex) for M in (Binv, Krb, BK, red)),
+                             complex_shift * m_r))
+
+    def _eliminate(self, K):
+        """(B^-1, K_rb, B^-1 K_br, K_rr - K_rb B^-1 K_br) of K (CSR)."""
+        import scipy.sparse as sp
+
         d, q, b, r = self.d, self.q, self.b, self.r
         m = len(d)
         # the 2 x 2 block [[a, c], [e, f]] of each branch, inverted in closed form
@@ -174,11 +198,17 @@ class BranchEliminatedSolver:
         Binv = sp.csr_matrix((np.concatenate([f, -c, -e, a]) / np.tile(det, 4),
                               (np.concatenate([k, k, k + m, k + m]),
                                np.concatenate([k, k + m, k, k + m]))), shape=(2 * m, 2 * m))
-        Kbr = K[b][:, r]
-        Krb = K[r][:, b]
-        BK = (Binv @ Kbr).tocsr()
-        red = (K[r][:, r] - Krb @ BK).tocsc()
-        lu = spla.splu(red)
+        Kb, Kr = K[b], K[r]
+        Krb = Kr[:, b].tocsr()
+        BK = (Binv @ Kb[:, r]).tocsr()
+        return Binv, Krb, BK, Kr[:, r] - Krb @ BK
+
+    def _solver(self, Binv, Krb, BK, red, shift):
+        """The solve of K y = r from K's elimination (plus ``shift`` on the reduced system)."""
+        from plant_sim.integrate import sparse_lu
+
+        lu = sparse_lu((red if shift is None else red + shift).tocsc())
+        b, r = self.b, self.r
 
         def solve(rhs_: np.ndarray) -> np.ndarray:
             y = Binv @ rhs_[b]
