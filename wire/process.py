@@ -19,6 +19,8 @@ from wire.faults import NO_FAULTS, FaultPlan
 from wire.impair import ImpairedInbox, fate_record, inbox_for, receive
 from wire.mailbox import Mailbox, WaitTimeoutError
 from wire.outputs import Numberer, Out
+from wire.profiling import dump as dump_profile
+from wire.profiling import profiled
 from wire.protocol import Keys, decode_or_none
 from wire.runconf import RunConfig, impairment_setup
 from wire.supervision import die_with_supervisor, supervised
@@ -57,7 +59,8 @@ def run_process(name: str, fn: Callable[..., int] | str, *args: Any) -> None:
             module, _, attr = fn.partition(":")
             fn = getattr(importlib.import_module(module), attr)
         freeze_heap()
-        code = fn(*args)
+        code = profiled(fn)(*args)
+        dump_profile(name)
         if os.environ.get("EAGC_CPU_REPORT"):
             ru = resource.getrusage(resource.RUSAGE_SELF)
             print(f"{name}: cpu user {ru.ru_utime:.2f} s sys {ru.ru_stime:.2f} s", file=sys.stderr)

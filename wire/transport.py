@@ -24,6 +24,7 @@ from typing import Any
 import zenoh
 
 from wire.auth import tag
+from wire.profiling import profiled
 from wire.protocol import ROOT, Message, check_id, encode
 from wire.supervision import supervised
 
@@ -255,7 +256,7 @@ class Node:
                            timestamp_ns(sample) if sent_times else 0,
                            recv_ns, None if att is None else att.to_bytes()))
 
-        self._subs.append(self.session.declare_subscriber(key_expr, on_sample))
+        self._subs.append(self.session.declare_subscriber(key_expr, profiled(on_sample)))
         return q
 
     def ours(self, item: Received) -> bool:
