@@ -16,8 +16,11 @@ from __future__ import annotations
 import time
 
 from plant_sim.logic import PlantLogic
+from wire.faults import FaultPlan
 from wire.impair import receive
+from wire.mailbox import Mailbox, WaitTimeoutError
 from wire.process import (
+    CallbackDriver,
     Outbox,
     Peers,
     freeze_heap,
@@ -65,43 +68,34 @@ def main(conf: RunConfig) -> int:
             for o in logic.monitor(k):
                 newest_grid[o.key] = out.send(o)
 
+        if conf.clock == "lockstep":
+            _run_lockstep(logic, box, out, inbox, plan, peers, n_ticks, monitor)
+            out.end_of_stream(rejected_counts(box, inbox))
+            return 0
         wall0 = time.monotonic()
         step_s = 1e-3  # longest integration step so far (real time keeps room for it)
         for k in range(n_ticks + 1):
             box.now = k * logic.tick
-            if conf.clock == "realtime":
-                _sleep_until(wall0 + k * logic.tick / conf.speed)
-            elif back := plan.restarting_at(k):
-                peers.wait_back(back)  # a restarted agent must hear tick k
-            # real time: the areas' tie(k) once the u(k) are in (the generators have the
-            # cores first, and the areas then have this tick's z_c)
-            outs = logic.local(k) if conf.clock == "lockstep" else logic.generator_local(k)
-            for o in outs:
+            _sleep_until(wall0 + k * logic.tick / conf.speed)
+            # the areas' tie(k) once the u(k) are in (the generators have the cores first,
+            # and the areas then have this tick's z_c)
+            for o in logic.generator_local(k):
                 if box.arrivals is not None and o.key in u_key_of:
                     published_ns[u_key_of[o.key]].append(time.time_ns())
                 out.send(o)
-            if conf.clock == "lockstep":
-                monitor(k)  # while the agents work on tick k
-                physical = box.take_all(plan.live_needs(logic.needs(k)))
-                msgs, fates = receive(inbox, physical, logic.inputs(), k,
-                                      lambda key: out.keys.fate("plant", key))
-                for o in fates:
-                    out.send(o)
-                logic.apply(msgs, k)
-            else:
-                # wait (GIL free, so arrivals are filed at once) for this tick's u until the
-                # integration of [t_k, t_k+1] must start to end in time; then the newest
-                if k < n_ticks:
-                    start_by = wall0 + (k + 1) * logic.tick / conf.speed - 2 * step_s
-                    box.wait_for([(key, k) for key, _ in plan.live_needs(logic.needs(k))],
-                                 start_by - time.monotonic())
-                box.drain()
-                for o in logic.area_local(k):
-                    out.send(o)
-                monitor(k)  # after the u(k) are in: the agents have the cores first
-                send_fates(box, out, k)
-                logic.apply({key: m for key in logic.u_keys if (m := box.latest(key))}, k)
-                box.forget_before(k)
+            # wait (GIL free, so arrivals are filed at once) for this tick's u until the
+            # integration of [t_k, t_k+1] must start to end in time; then the newest
+            if k < n_ticks:
+                start_by = wall0 + (k + 1) * logic.tick / conf.speed - 2 * step_s
+                box.wait_for([(key, k) for key, _ in plan.live_needs(logic.needs(k))],
+                             start_by - time.monotonic())
+            box.drain()
+            for o in logic.area_local(k):
+                out.send(o)
+            monitor(k)  # after the u(k) are in: the agents have the cores first
+            send_fates(box, out, k)
+            logic.apply({key: m for key in logic.u_keys if (m := box.latest(key))}, k)
+            box.forget_before(k)
             if k < n_ticks:
                 t0 = time.monotonic()
                 logic.advance()
@@ -110,6 +104,74 @@ def main(conf: RunConfig) -> int:
         if box.arrivals is not None:
             _write_latencies(conf.latency_log, box.arrivals, published_ns, n_ticks)
     return 0
+
+
+class _PlantTicks(CallbackDriver):
+    """Lock-step ticks ``k..stop-1`` of the plant, run where the u(k) arrive (in the Zenoh
+    callback that files the last one, as the agents' ``LockstepDriver``): publish tick k
+    (the agents' inputs, then the monitoring values while the agents work), and once every
+    live generator's u(k) is in, apply them and integrate [t_k, t_k+1]. No hand-over to
+    the main thread per tick; it only waits, and raises what went wrong."""
+
+    def __init__(self, logic: PlantLogic, box: Mailbox, out: Outbox, inbox, plan: FaultPlan,
+                 n_ticks: int, monitor, start: int, stop: int):
+        super().__init__(box)
+        self.logic, self.out, self.inbox, self.plan = logic, out, inbox, plan
+        self.n_ticks, self.monitor, self.k, self.stop = n_ticks, monitor, start, stop
+        self.published = False  # tick k's outputs are out
+        self.missing: list[tuple[str, int]] = []
+        self.progress = time.monotonic()
+
+    def _fate_key(self, key: str) -> str:
+        return self.out.keys.fate("plant", key)
+
+    def _advance(self) -> bool:
+        logic, box, out = self.logic, self.box, self.out
+        while self.k < self.stop:
+            k = self.k
+            if not self.published:
+                box.now = k * logic.tick
+                for o in logic.local(k):
+                    out.send(o)
+                self.monitor(k)  # while the agents work on tick k
+                self.published = True
+            need = self.plan.live_needs(logic.needs(k))
+            physical = box.pop_ready(need)
+            if physical is None:
+                self.missing = need
+                return False
+            msgs, fates = receive(self.inbox, physical, logic.inputs(), k, self._fate_key)
+            for o in fates:
+                out.send(o)
+            logic.apply(msgs, k)
+            if k < self.n_ticks:
+                logic.advance()
+            self.k, self.published = k + 1, False
+            self.progress = time.monotonic()
+        return True
+
+    def _watchdog(self) -> None:
+        box = self.box
+        if time.monotonic() - self.progress > box.timeout_s:
+            with box.lock:
+                gone = [w for w in self.missing if not box.has(*w)]
+            key, tick = gone[0] if gone else ("?", self.k)
+            raise WaitTimeoutError(f"no message on {key} for tick {tick} within "
+                                   f"{box.timeout_s:g} s")
+
+
+def _run_lockstep(logic: PlantLogic, box: Mailbox, out: Outbox, inbox, plan: FaultPlan,
+                  peers: Peers, n_ticks: int, monitor) -> None:
+    """Ticks 0..n_ticks in lock-step: in the callbacks (``_PlantTicks``) from one restart
+    tick of a faulted agent to the next; at each, the main thread first waits for the
+    restarted agents' tokens (they must hear that tick)."""
+    restarts = sorted({r for _, r in plan.ticks.values() if r is not None and 0 < r <= n_ticks})
+    k = 0
+    for stop in [*restarts, n_ticks + 1]:
+        if back := plan.restarting_at(k):
+            peers.wait_back(back)
+        _PlantTicks(logic, box, out, inbox, plan, n_ticks, monitor, k, stop).run()
+        k = stop
 
 
 def _write_latencies(path: str, arrivals, published_ns: dict[str, list[int]],

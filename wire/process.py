@@ -190,7 +190,7 @@ class Outbox:
         self.node.put(key, self.numbers.end_of_stream(key, rejected))
 
 
-class _CallbackDriver:
+class CallbackDriver:
     """Runs ``_advance`` under the mailbox lock after every delivery (in the Zenoh callback
     that delivered it) until it reports the end; the main thread only waits and raises
     what went wrong in a callback."""
@@ -232,7 +232,7 @@ class _CallbackDriver:
             raise self.error
 
 
-class LockstepDriver(_CallbackDriver):
+class LockstepDriver(CallbackDriver):
     """Lock-step semantics run where the messages arrive: every delivery to the mailbox
     lets the logic compute as many ticks as its inputs allow, so a tick costs no hand-over
     to another thread. Ticks start..n_ticks, exactly the messages needed from live senders;
@@ -294,7 +294,7 @@ def run_lockstep(logic, box: Mailbox, outbox: Outbox, n_ticks: int,
     LockstepDriver(logic, box, outbox, n_ticks, inbox, plan, start).run()
 
 
-class RealtimeDriver(_CallbackDriver):
+class RealtimeDriver(CallbackDriver):
     """Real time, also run where the messages arrive: on each newer message on the trigger
     key the logic computes that tick (if it acts then) with the newest of its other inputs.
     Ends after the last tick or when the plant's end of stream arrives."""
