@@ -162,7 +162,8 @@ class _Agent(threading.Thread):
 def main(conf: RunConfig, work: HostWork) -> int:
     """Run every agent of ``work`` until all are done; the first one that fails ends the
     host (its line on stderr names the agent), exit code 1."""
-    session = HostSession(conf.endpoint, conf.run_id)
+    session = HostSession(conf.endpoint, conf.run_id, work.host.partition("/")[2],
+                          conf.run_nonce)
     agents: list[_Agent] = []
     try:
         hosting = Hosting(session, work.plan, work.rules, work.seed)

@@ -115,6 +115,9 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
             conf = replace(conf, endpoint=deployment.sites[0].router)
     try:
         work = None
+        if host_of:  # the plant bundles each host's inputs (wire.bundle)
+            conf = replace(conf, hosted=tuple((a, h.partition("/")[2])
+                                              for a, h in host_of.items()))
         if host_of:  # the case loaded once more, as the agents run it (control mode and the
             # lifetimes the delays need: wire.process.run_case); each host gets its part
             from agents.host import build_host_work

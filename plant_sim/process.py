@@ -16,10 +16,12 @@ from __future__ import annotations
 import time
 
 from plant_sim.logic import PlantLogic
+from wire.bundle import plant_to_host_key
 from wire.faults import FaultPlan
 from wire.impair import receive
 from wire.mailbox import Mailbox, WaitTimeoutError
 from wire.process import (
+    BundleFiler,
     CallbackDriver,
     Outbox,
     Peers,
@@ -31,6 +33,7 @@ from wire.process import (
     send_fates,
     subscribe_inputs,
 )
+from wire.protocol import Keys
 from wire.runconf import RunConfig, process_names
 from wire.transport import Node
 
@@ -43,6 +46,10 @@ def main(conf: RunConfig) -> int:
         logic = PlantLogic(case, out.keys, conf.control)
         n_ticks = round((conf.duration or case.scenario.duration_s) / logic.tick)
         box = subscribe_inputs(node, logic.inputs(), conf.wait_timeout_s)
+        bundle_of = _bundles_of(conf, out.keys, logic)  # hosted receivers' inputs
+        if bundle_of:  # and the u of hosted generator agents come in their hosts' bundles
+            node.subscribe(f"eagc/{conf.run_id}/bundle/host/*",
+                           BundleFiler(box, logic.inputs()))  # type: ignore[arg-type]
         inbox = inbox_of(conf, "plant", logic.tick)
         plan = plan_of(conf)
         for key in logic.inputs():
@@ -69,7 +76,7 @@ def main(conf: RunConfig) -> int:
                 newest_grid[o.key] = out.send(o)
 
         if conf.clock == "lockstep":
-            _run_lockstep(logic, box, out, inbox, plan, peers, n_ticks, monitor)
+            _run_lockstep(logic, box, out, inbox, plan, peers, n_ticks, monitor, bundle_of)
             out.end_of_stream(rejected_counts(box, inbox))
             return 0
         wall0 = time.monotonic()
@@ -79,10 +86,13 @@ def main(conf: RunConfig) -> int:
             _sleep_until(wall0 + k * logic.tick / conf.speed)
             # the areas' tie(k) once the u(k) are in (the generators have the cores first,
             # and the areas then have this tick's z_c)
-            for o in logic.generator_local(k):
-                if box.arrivals is not None and o.key in u_key_of:
-                    published_ns[u_key_of[o.key]].append(time.time_ns())
-                out.send(o)
+            outs = logic.generator_local(k)
+            if box.arrivals is not None:
+                now_ns = time.time_ns()
+                for o in outs:
+                    if o.key in u_key_of:
+                        published_ns[u_key_of[o.key]].append(now_ns)
+            out.send_all(outs, bundle_of)
             # wait (GIL free, so arrivals are filed at once) for this tick's u until the
             # integration of [t_k, t_k+1] must start to end in time; then the newest
             if k < n_ticks:
@@ -90,8 +100,7 @@ def main(conf: RunConfig) -> int:
                 box.wait_for([(key, k) for key, _ in plan.live_needs(logic.needs(k))],
                              start_by - time.monotonic())
             box.drain()
-            for o in logic.area_local(k):
-                out.send(o)
+            out.send_all(logic.area_local(k), bundle_of)
             monitor(k)  # after the u(k) are in: the agents have the cores first
             send_fates(box, out, k)
             logic.apply({key: m for key in logic.u_keys if (m := box.latest(key))}, k)
@@ -114,9 +123,10 @@ class _PlantTicks(CallbackDriver):
     the main thread per tick; it only waits, and raises what went wrong."""
 
     def __init__(self, logic: PlantLogic, box: Mailbox, out: Outbox, inbox, plan: FaultPlan,
-                 n_ticks: int, monitor, start: int, stop: int):
+                 n_ticks: int, monitor, start: int, stop: int, bundle_of: dict[str, str]):
         super().__init__(box)
         self.logic, self.out, self.inbox, self.plan = logic, out, inbox, plan
+        self.bundle_of = bundle_of
         self.n_ticks, self.monitor, self.k, self.stop = n_ticks, monitor, start, stop
         self.published = False  # tick k's outputs are out
         self.missing: list[tuple[str, int]] = []
@@ -131,8 +141,7 @@ class _PlantTicks(CallbackDriver):
             k = self.k
             if not self.published:
                 box.now = k * logic.tick
-                for o in logic.local(k):
-                    out.send(o)
+                out.send_all(logic.local(k), self.bundle_of)
                 self.monitor(k)  # while the agents work on tick k
                 self.published = True
             need = self.plan.live_needs(logic.needs(k))
@@ -161,7 +170,7 @@ class _PlantTicks(CallbackDriver):
 
 
 def _run_lockstep(logic: PlantLogic, box: Mailbox, out: Outbox, inbox, plan: FaultPlan,
-                  peers: Peers, n_ticks: int, monitor) -> None:
+                  peers: Peers, n_ticks: int, monitor, bundle_of: dict[str, str]) -> None:
     """Ticks 0..n_ticks in lock-step: in the callbacks (``_PlantTicks``) from one restart
     tick of a faulted agent to the next; at each, the main thread first waits for the
     restarted agents' tokens (they must hear that tick)."""
@@ -170,8 +179,20 @@ def _run_lockstep(logic: PlantLogic, box: Mailbox, out: Outbox, inbox, plan: Fau
     for stop in [*restarts, n_ticks + 1]:
         if back := plan.restarting_at(k):
             peers.wait_back(back)
-        _PlantTicks(logic, box, out, inbox, plan, n_ticks, monitor, k, stop).run()
+        _PlantTicks(logic, box, out, inbox, plan, n_ticks, monitor, k, stop, bundle_of).run()
         k = stop
+
+
+def _bundles_of(conf: RunConfig, keys: Keys, logic: PlantLogic) -> dict[str, str]:
+    """Key -> bundle key of every input the plant sends to a hosted agent (its meas, its
+    area's tie): one bundle per host (wire.bundle); empty without hosts."""
+    host_of = dict(conf.hosted)
+    out: dict[str, str] = {}
+    for key, agent in [*((keys.meas(g), f"gen/{g}") for g in logic.gens),
+                       *((keys.tie(a), f"area/{a}") for a in logic.areas)]:
+        if agent in host_of:
+            out[key] = plant_to_host_key(conf.run_id, host_of[agent])
+    return out
 
 
 def _write_latencies(path: str, arrivals, published_ns: dict[str, list[int]],

@@ -24,11 +24,13 @@ from recordings.mcapio import CASE_MEDIA_TYPES, McapSink, case_format
 from topology import load_case
 from topology.load import resolve_scenario
 from wire.auth import check
+from wire.bundle import BundleError, is_bundle_key
+from wire.bundle import unpack as unpack_bundle
 from wire.faults import FaultPlan
 from wire.mailbox import NOT_THIS_RUN
 from wire.protocol import KINDS, Keys, Message, MessageError, decode, decode_or_none, peek
 from wire.runconf import RunConfig, impairment_setup, process_names
-from wire.transport import Node
+from wire.transport import Node, Received
 
 
 def package_version() -> str:
@@ -141,6 +143,17 @@ def write_summary(sink: McapSink, summarizer: list, pending: deque[tuple[str, by
               file=sys.stderr, flush=True)
 
 
+def _unbundled(item: Received) -> list[Received]:
+    """The samples a bundle carries (wire.bundle), with its sender's and receive times;
+    a payload on a bundle key that is no bundle is recorded as it is (and counted as
+    undecodable there)."""
+    try:
+        inner = unpack_bundle(item.payload)
+    except BundleError:  # counted as undecodable where it is recorded
+        return [item]
+    return [Received(k, d, item.sent_ns, item.recv_ns, a) for k, d, a in inner]
+
+
 def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
          drain_timeout_s: float = 10.0) -> int:
     case = load_case(conf.case, conf.scenario, control=conf.control)
@@ -173,6 +186,32 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
                 "received": json.dumps(dict(received_from)),
                 "announced": json.dumps(announced), "rejected": json.dumps(dict(rejected))})
             sink.close()
+
+    def record(item: Received) -> None:
+        """Write one sample to its channel (checked first if the run is signed)."""
+        if conf.auth_key is not None and (bad := check(
+                conf.auth_key, item.key, item.payload,
+                (item.attachment or b"")[len(conf.run_nonce) // 2:])) is not None:
+            rejected[bad] += 1
+            return
+        head = peek(item.payload)
+        seq = 0
+        if head is None or head[0] not in KINDS:
+            try:
+                decode(item.payload)
+            except MessageError as exc:
+                rejected[str(exc).split(":")[0]] += 1
+        else:
+            kind, sender, seq = head
+            if kind == "eos":
+                try:
+                    announced[sender] = int(decode(item.payload).val["messages"])
+                except MessageError as exc:
+                    rejected[str(exc).split(":")[0]] += 1
+            else:
+                received_from[sender] += 1
+        sink.write(item.key, item.payload, item.recv_ns, item.sent_ns, seq)
+        pending.append((item.key, item.payload))
 
     summarizer: list = []  # built off the critical path (its imports), fed when idle
     threading.Thread(target=lambda: summarizer.append(_summarizer(case, conf)),
@@ -210,31 +249,16 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
                 if item is not None and not node.ours(item):  # another run's, a replay
                     rejected[NOT_THIS_RUN] += 1
                     continue
-                if item is not None and conf.auth_key is not None and (bad := check(
-                        conf.auth_key, item.key, item.payload,
-                        item.attachment[len(node.nonce or b""):])) is not None:
-                    rejected[bad] += 1
-                    continue
-                if item is not None:
-                    heard_at = now
-                    head = peek(item.payload)
-                    seq = 0
-                    if head is None or head[0] not in KINDS:
-                        try:
-                            decode(item.payload)
-                        except MessageError as exc:
-                            rejected[str(exc).split(":")[0]] += 1
-                    else:
-                        kind, sender, seq = head
-                        if kind == "eos":
-                            try:
-                                announced[sender] = int(decode(item.payload).val["messages"])
-                            except MessageError as exc:
-                                rejected[str(exc).split(":")[0]] += 1
+                if item is not None and is_bundle_key(item.key):
+                    heard_at = now  # each of its messages as if it had come alone
+                    for inner in _unbundled(item):
+                        if node.ours(inner):
+                            record(inner)
                         else:
-                            received_from[sender] += 1
-                    sink.write(item.key, item.payload, item.recv_ns, item.sent_ns, seq)
-                    pending.append((item.key, item.payload))
+                            rejected[NOT_THIS_RUN] += 1
+                elif item is not None:
+                    heard_at = now
+                    record(item)
                 done = all(n in announced and received_from[n] >= announced[n] for n in names)
                 if done:  # the file is complete and closed before the recorder says so
                     reclaim_cpu()

@@ -79,6 +79,15 @@ class Mailbox:
                 self._release()
             self._after_filing()
 
+    def put_many(self, items: list[Received]) -> None:
+        """File several samples (a bundle's), then act on them once."""
+        with self.lock:
+            for item in items:
+                self._file(item)
+            if self._held:
+                self._release()
+            self._after_filing()
+
     def _after_filing(self) -> None:
         if self.on_filed is not None:
             self.on_filed()

@@ -15,16 +15,18 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from wire.bundle import UNDECODABLE, BundleError
+from wire.bundle import unpack as unpack_bundle
 from wire.faults import NO_FAULTS, FaultPlan
 from wire.impair import ImpairedInbox, fate_record, inbox_for, receive
 from wire.mailbox import Mailbox, WaitTimeoutError
 from wire.outputs import Numberer, Out
 from wire.profiling import dump as dump_profile
 from wire.profiling import profiled
-from wire.protocol import Keys, decode_or_none
+from wire.protocol import Keys, decode_or_none, encode
 from wire.runconf import RunConfig, impairment_setup
 from wire.supervision import die_with_supervisor, supervised
-from wire.transport import HostSession, IdentityError, Node, UnreachableError
+from wire.transport import HostSession, IdentityError, Node, Received, UnreachableError
 
 PEER_WAIT_S = 60.0  # how long a process waits for the tokens of its peers
 
@@ -182,6 +184,19 @@ class Outbox:
     def send(self, out: Out) -> bytes:
         """Publish one message; returns its payload."""
         return self.node.put(out.key, self.numbers.message(out))
+
+    def send_all(self, outs: list[Out], bundle_of: dict[str, str]) -> None:
+        """Publish messages, those on a key of ``bundle_of`` in one bundle per bundle key
+        (wire.bundle), numbered as if each were sent alone."""
+        bundles: dict[str, list[tuple[str, bytes]]] = {}
+        for o in outs:
+            b = bundle_of.get(o.key)
+            if b is None:
+                self.send(o)
+            else:
+                bundles.setdefault(b, []).append((o.key, encode(self.numbers.message(o))))
+        for b, items in bundles.items():
+            self.node.put_bundle(b, items)
 
     def end_of_stream(self, rejected: dict[str, int] | None = None) -> None:
         """Tell the recorder how many data messages this process published, per key, and how
@@ -350,6 +365,27 @@ def send_fates(box: Mailbox, outbox: Outbox, k: int) -> None:
 def rejected_counts(box: Mailbox, inbox: ImpairedInbox | None) -> dict[str, int]:
     """What a process rejected, by reason: in its mailbox and in its impairment layer."""
     return dict(box.rejected + (inbox.rejected if inbox is not None else Counter()))
+
+
+class BundleFiler:
+    """Files the messages of bundles (wire.bundle) that are on one of ``keys`` into a
+    mailbox, each as if it had arrived alone; a payload that is no bundle is rejected
+    and counted."""
+
+    def __init__(self, box: Mailbox, keys: list[str]):
+        self.box, self.keys = box, frozenset(keys)
+
+    def put(self, item: Received) -> None:
+        try:
+            inner = unpack_bundle(item.payload)
+        except BundleError:
+            with self.box.lock:
+                self.box.rejected[UNDECODABLE] += 1
+            return
+        mine = [Received(k, d, item.sent_ns, item.recv_ns, a) for k, d, a in inner
+                if k in self.keys]
+        if mine:
+            self.box.put_many(mine)
 
 
 def subscribe_inputs(node: Node, keys: list[str], timeout_s: float) -> Mailbox:

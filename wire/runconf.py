@@ -41,6 +41,9 @@ class RunConfig:
     # one; processes started by hand share ``--run-nonce`` or the one derived from the id
     nonce: str | None = None
     record_flush_s: float = 0.5  # the recorder writes out what it holds this often (s)
+    # agents on hosts: (agent process name, its host's bare name); the plant sends their
+    # inputs to each host in one bundle per tick (wire.bundle)
+    hosted: tuple[tuple[str, str], ...] = ()
 
     @property
     def run_nonce(self) -> str:

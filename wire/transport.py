@@ -18,12 +18,23 @@ import socket
 import sys
 import threading
 import time
+from collections import Counter, deque
 from dataclasses import dataclass
 from typing import Any
 
 import zenoh
 
 from wire.auth import tag
+from wire.bundle import (
+    UNDECODABLE,
+    BundleError,
+    for_plant,
+    host_key,
+    only_recorded,
+    plant_to_host_key,
+)
+from wire.bundle import pack as pack_bundle
+from wire.bundle import unpack as unpack_bundle
 from wire.profiling import profiled
 from wire.protocol import ROOT, Message, check_id, encode
 from wire.supervision import supervised
@@ -140,6 +151,7 @@ class Node:
             self.session, self.opened = host.session, host.opened
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs: list[Any] = []
+        self._routes: list[tuple[str, Any]] = []  # hosted: (key, receiver) on its host
         self._token = None
         self.sent = 0
 
@@ -157,6 +169,9 @@ class Node:
         if self._token is not None:
             self._token.undeclare()
             self._token = None
+        for key, receiver in self._routes:
+            self.host.unroute(key, receiver)  # type: ignore[union-attr]
+        self._routes.clear()
         for s in self._subs:
             s.undeclare()
         for p in self._pubs.values():
@@ -227,16 +242,35 @@ class Node:
         return data
 
     def put_bytes(self, key: str, data: bytes) -> None:
+        attachment = attachment_of(self.nonce, tag(self.auth_key, key, data)
+                                   if self.auth_key else None)
+        # a hosted agent, inside a delivery: into its host's bundle (and, for an agent on
+        # the same host, into its mailbox), sent once the delivery is handled
+        if self.host is not None and self.host.collect(key, data, attachment):
+            self.sent += 1
+            return
+        self._publisher(key).put(data, timestamp=self.session.new_timestamp(),
+                                 attachment=attachment)
+        self.sent += 1
+
+    def _publisher(self, key: str) -> zenoh.Publisher:
         pub = self._pubs.get(key)
         if pub is None:
             pub = self.session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK, express=self.express,
                 reliability=zenoh.Reliability.RELIABLE)
             self._pubs[key] = pub
-        attachment = attachment_of(self.nonce, tag(self.auth_key, key, data)
-                                   if self.auth_key else None)
-        pub.put(data, timestamp=self.session.new_timestamp(), attachment=attachment)
-        self.sent += 1
+        return pub
+
+    def put_bundle(self, bundle_key: str, items: list[tuple[str, bytes]]) -> None:
+        """Publish several messages ((key, payload)) in one sample on ``bundle_key``
+        (wire.bundle), each with the attachment it would have had alone."""
+        auth, nonce = self.auth_key, self.nonce
+        data = pack_bundle([(k, d, attachment_of(nonce, tag(auth, k, d) if auth else None))
+                            for k, d in items])
+        self._publisher(bundle_key).put(data, timestamp=self.session.new_timestamp(),
+                                        attachment=nonce)
+        self.sent += len(items)
 
     # receiving ------------------------------------------------------------------------
     def subscribe(self, key_expr: str, q: queue.Queue | None = None,
@@ -256,7 +290,14 @@ class Node:
                            timestamp_ns(sample) if sent_times else 0,
                            recv_ns, None if att is None else att.to_bytes()))
 
-        self._subs.append(self.session.declare_subscriber(key_expr, profiled(on_sample)))
+        callback = on_sample
+        if self.host is not None:  # what the agent sends while handling it is bundled
+            host = self.host
+            callback = lambda sample: host.handle(on_sample, sample)  # noqa: E731
+            if exact is not None:  # agents on the same host hand it over in memory
+                host.route(exact, q)
+                self._routes.append((exact, q))
+        self._subs.append(self.session.declare_subscriber(key_expr, profiled(callback)))
         return q
 
     def ours(self, item: Received) -> bool:
@@ -322,10 +363,29 @@ class HostSession:
     It watches the run's liveliness tokens once for all of them (``wait_alive``): a
     subscription per agent would deliver every token to every agent, agents squared."""
 
-    def __init__(self, endpoint: str, run_id: str):
+    def __init__(self, endpoint: str, run_id: str, name: str | None = None,
+                 nonce: str | None = None):
         self.endpoint, self.run_id = endpoint, run_id
         self.session = open_session(session_config(connect=[endpoint]), endpoint)
         self.opened = time.monotonic()
+        # bundles (wire.bundle): what the plant sends this host's agents in one put, and
+        # what its agents send while handling one delivery, in one put
+        self.nonce = None if nonce is None else bytes.fromhex(nonce)
+        self._routes: dict[str, list[Any]] = {}  # exact key -> hosted receivers of it
+        self._local = threading.local()  # the delivery being handled on this thread
+        self.rejected: Counter[str] = Counter()
+        self._bundle_pub = self._bundle_sub = None
+        if name is not None:
+            # express: put at once, not batched. Batched, a bundle put from one Zenoh thread
+            # reached the recorder after later ones put from another (measured: 3 of 17
+            # impaired five_bus runs with a host per area recorded a u out of order; 0 of 10
+            # express), though the plant got it in time
+            self._bundle_pub = self.session.declare_publisher(
+                host_key(run_id, name), congestion_control=zenoh.CongestionControl.BLOCK,
+                express=True, reliability=zenoh.Reliability.RELIABLE)
+            self._bundle_sub = self.session.declare_subscriber(
+                plant_to_host_key(run_id, name),
+                profiled(lambda sample: self.handle(self._on_bundle, sample)))
         self.settled = False  # the launcher's token seen: the router's tokens are heard
         self.alive: set[str] = set()
         self.gone: set[str] = set()
@@ -360,9 +420,77 @@ class HostSession:
             missing = set(names) - self.alive
             return sorted(missing - self.gone), sorted(missing & self.gone)
 
+    # bundles and in-memory hand-over ---------------------------------------------------
+    def route(self, key: str, receiver: Any) -> None:
+        """A hosted agent receives ``key`` (its ``put`` takes a Received)."""
+        self._routes.setdefault(key, []).append(receiver)
+
+    def unroute(self, key: str, receiver: Any) -> None:
+        held = self._routes.get(key, [])
+        if receiver in held:
+            held.remove(receiver)
+
+    def handle(self, fn, arg: Any) -> None:
+        """Run a delivery ``fn(arg)`` on this thread collecting what the hosted agents
+        send meanwhile (``collect``); then put it as one bundle and hand the messages for
+        agents on this host to them, which may send more (bundled again), until none is
+        left. A delivery inside another one is part of it."""
+        local = self._local
+        if getattr(local, "out", None) is not None:
+            fn(arg)
+            return
+        local.out, local.handover = [], deque()
+        try:
+            fn(arg)
+            while True:
+                if local.out:
+                    self._put_bundle(local.out)
+                    local.out = []
+                if not local.handover:
+                    break
+                receiver, item = local.handover.popleft()
+                receiver.put(item)
+        finally:
+            local.out = local.handover = None
+
+    def collect(self, key: str, data: bytes, attachment: bytes | None) -> bool:
+        """Inside ``handle``: bundle a hosted agent's message for the plant or for an
+        agent on this host (queued for it too); False otherwise (it is put alone)."""
+        out = getattr(self._local, "out", None)
+        if out is None or self._bundle_pub is None:
+            return False
+        receivers = self._routes.get(key)
+        if not receivers and not (for_plant(key) or only_recorded(key)):
+            return False
+        out.append((key, data, attachment))
+        if receivers:
+            now = time.time_ns()
+            for r in receivers:
+                self._local.handover.append((r, Received(key, data, 0, now, attachment)))
+        return True
+
+    def _put_bundle(self, items: list[tuple[str, bytes, bytes | None]]) -> None:
+        self._bundle_pub.put(pack_bundle(items), timestamp=self.session.new_timestamp(),
+                             attachment=self.nonce)
+
+    def _on_bundle(self, sample: zenoh.Sample) -> None:
+        """The plant's bundle for this host: each message to the agents that receive it."""
+        recv_ns = time.time_ns()
+        try:
+            items = unpack_bundle(sample.payload.to_bytes())
+        except BundleError:
+            self.rejected[UNDECODABLE] += 1
+            return
+        for key, data, att in items:
+            for r in self._routes.get(key, ()):
+                r.put(Received(key, data, 0, recv_ns, att))
+
     def close(self) -> None:
         if self.session is not None:
             self._watch.undeclare()
+            for d in (self._bundle_sub, self._bundle_pub):
+                if d is not None:
+                    d.undeclare()
             self.session.close()
             self.session = None
 
