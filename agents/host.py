@@ -24,7 +24,14 @@ import time
 from dataclasses import dataclass
 
 from wire.faults import FaultPlan
-from wire.process import AgentKilledError, Hosting, freeze_heap, serve
+from wire.process import (
+    AgentKilledError,
+    Hosting,
+    await_recording,
+    freeze_heap,
+    serve,
+    watch_recording,
+)
 from wire.protocol import Keys, decode_or_none
 from wire.runconf import RunConfig
 from wire.transport import HostSession, Node
@@ -168,6 +175,8 @@ def main(conf: RunConfig, work: HostWork) -> int:
     try:
         hosting = Hosting(session, work.plan, work.rules, work.seed)
         probe = Node(conf.endpoint, conf.run_id, work.host, nonce=conf.run_nonce, host=session)
+        # the host's session stays open until the recorder has every message (wire.process)
+        recorded = watch_recording(probe) if conf.recorded else None
         failed = threading.Event()
         agents = [_Agent(conf, a, hosting, failed, probe) for a in work.agents]
         freeze_heap()
@@ -184,6 +193,11 @@ def main(conf: RunConfig, work: HostWork) -> int:
             _exit_now(1)
     except KeyboardInterrupt:  # stopped (SIGTERM) while its agents run
         _exit_now(130)
+    if recorded is not None:
+        await_recording(recorded, conf)
+    if session.rejected:  # what reached no agent: payloads on its bundle key that were none
+        print(f"{work.host}: rejected {', '.join(f'{n} {why}' for why, n in session.rejected.items())}",
+              file=sys.stderr, flush=True)
     session.close()  # every agent is done: nothing uses the session any more
     return 0
 

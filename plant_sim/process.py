@@ -77,7 +77,7 @@ def main(conf: RunConfig) -> int:
 
         if conf.clock == "lockstep":
             _run_lockstep(logic, box, out, inbox, plan, peers, n_ticks, monitor, bundle_of)
-            out.end_of_stream(rejected_counts(box, inbox))
+            out.end_of_stream(rejected_counts(box, inbox), conf)
             return 0
         wall0 = time.monotonic()
         step_s = 1e-3  # longest integration step so far (real time keeps room for it)
@@ -109,7 +109,7 @@ def main(conf: RunConfig) -> int:
                 t0 = time.monotonic()
                 logic.advance()
                 step_s = max(step_s, time.monotonic() - t0) if k > 2 else 1e-3
-        out.end_of_stream(rejected_counts(box, inbox))
+        out.end_of_stream(rejected_counts(box, inbox), conf)
         if box.arrivals is not None:
             _write_latencies(conf.latency_log, box.arrivals, published_ns, n_ticks)
     return 0

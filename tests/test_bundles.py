@@ -66,6 +66,7 @@ def test_a_hosted_run_survives_garbage_and_forgeries_on_its_bundle_keys(tmp_path
         _, err = proc.communicate(timeout=240)
         assert proc.returncode == 0, err
         assert "Traceback" not in err
+        assert "host/area1: rejected 20 undecodable bundle" in err
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -26,7 +26,14 @@ from wire.profiling import profiled
 from wire.protocol import Keys, decode_or_none, encode
 from wire.runconf import RunConfig, impairment_setup
 from wire.supervision import die_with_supervisor, supervised
-from wire.transport import HostSession, IdentityError, Node, Received, UnreachableError
+from wire.transport import (
+    HostSession,
+    IdentityError,
+    Node,
+    Received,
+    UnreachableError,
+    alive_key,
+)
 
 PEER_WAIT_S = 60.0  # how long a process waits for the tokens of its peers
 
@@ -198,11 +205,43 @@ class Outbox:
         for b, items in bundles.items():
             self.node.put_bundle(b, items)
 
-    def end_of_stream(self, rejected: dict[str, int] | None = None) -> None:
+    def end_of_stream(self, rejected: dict[str, int] | None = None,
+                      conf: RunConfig | None = None) -> None:
         """Tell the recorder how many data messages this process published, per key, and how
-        many received payloads it rejected, per reason."""
+        many received payloads it rejected, per reason. With ``conf`` of a recorded run
+        (and a session of its own), then wait until the recorder has closed its file
+        (``await_recording``)."""
         key = self.keys.eos(self.node.process)
+        done = None
+        if conf is not None and conf.recorded and self.node.host is None:
+            done = watch_recording(self.node)
         self.node.put(key, self.numbers.end_of_stream(key, rejected))
+        if done is not None:
+            await_recording(done, conf)
+
+
+def watch_recording(node: Node) -> queue.Queue:
+    """A queue that gets the recorder's end of stream and its liveliness changes."""
+    q: queue.Queue = queue.Queue()
+    node.subscribe(Keys(node.run_id).eos("recorder"), q)
+    node.watch_liveliness(alive_key(node.run_id, "recorder"), q)
+    return q
+
+
+def await_recording(watch: queue.Queue, conf: RunConfig) -> None:
+    """Keep the session open until the recorder has closed its complete file (its end of
+    stream arrives on ``watch``, ``watch_recording``) or is gone, at most twice the run's
+    wait timeout. Closed at once, a session drops what it has not yet put on the wire: at
+    the end of an ACTIVSg2000 run, with the recorder far behind, the plant's end of stream
+    never reached it (measured), and the recording was incomplete."""
+    deadline = time.monotonic() + 2 * conf.wait_timeout_s
+    while (left := deadline - time.monotonic()) > 0:
+        try:
+            item = watch.get(timeout=left)
+        except queue.Empty:
+            return
+        if isinstance(item, Received) or not item[1]:  # its eos, or its token gone
+            return
 
 
 class CallbackDriver:
@@ -241,6 +280,11 @@ class CallbackDriver:
             while not self.done.wait(0.25):
                 self._watchdog()
         finally:
+            # stopped (Ctrl-C, SIGTERM) or done: a callback in a tick now ends it, none starts
+            # another. Only then the lock: the callbacks, taking it tick after tick, could
+            # keep this thread from it for many ticks (a stopped plant ticked on for ~25,
+            # whose messages the recorder, stopped after it, never got)
+            self.done.set()
             with box.lock:
                 box.on_filed = None
         if self.error is not None:
@@ -452,7 +496,7 @@ def serve(conf: RunConfig, process: str, build, realtime, watch=None,
             realtime(logic, box, out, n_ticks, plant_eos, conf, plan, start)
         if done is not None:
             done.set()
-        out.end_of_stream(rejected_counts(box, inbox))
+        out.end_of_stream(rejected_counts(box, inbox), conf)
     return 0
 
 
