@@ -6,7 +6,8 @@
     agent and one carrying all the others (with the area agents and the coordinator);
     the difference of their PSS (from /proc) per extra agent;
   * the runtime's overhead: five_bus lock-step tick against the skeleton of
-    bench/distributed.py in the same run, one process per agent and hosted;
+    bench/distributed.py in the same run (measured before and after every run), one
+    process per agent and hosted;
   * distributed lock-step wall per simulated second against the number of agents, with a
     host per area, over five_bus, ieee39, case118, ACTIVSg200, ACTIVSg500 and ACTIVSg2000
     (a case that does not load is reported with its error line).
@@ -22,6 +23,7 @@ import argparse
 import json
 import os
 import re
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -125,19 +127,32 @@ def memory_per_agent(case: str, duration: float) -> dict:
 
 
 def overhead(repeat: int) -> dict:
-    """The runtime's own overhead against the skeleton of bench/distributed.py, in the same
-    run: five_bus E-AGC lock-step, 60 s, per tick, with one process per agent, a host per
-    area and one host for all agents."""
+    """The runtime's own overhead against the skeleton of bench/distributed.py: five_bus
+    E-AGC lock-step, 60 s, per tick, with one process per agent, a host per area and one
+    host for all agents. On a shared machine the speed drifts from minute to minute, so the
+    skeleton is measured before every run and after the last (``repeat`` rounds of the
+    three placements), and each run's ratio is to the mean of the skeletons either side of
+    it; per placement: the best per-tick time and its ratio, and the median ratio."""
     from distributed import lockstep, skeleton  # bench/distributed.py
 
-    floor = skeleton(4, 3000)["per_tick_ms"]
-    out: dict = {"skeleton_per_tick_ms": floor}
-    for label, extra in (("process_per_agent", ()), ("host_per_area", ("--hosts", "per-area")),
-                         ("one_host", ("--hosts", "all"))):
-        r = lockstep("five_bus", "eagc", 60.0, repeat, extra)
-        out[label] = {"per_tick_ms": r["per_tick_ms"], "wall_s": r["wall_s"],
-                      "ratio_to_skeleton": round(r["per_tick_ms"] / floor, 2)}
-        print(f"hosts: overhead {label}: {out[label]}", file=sys.stderr)
+    placements = (("process_per_agent", ()), ("host_per_area", ("--hosts", "per-area")),
+                  ("one_host", ("--hosts", "all")))
+    floors = [skeleton(4, 3000)["per_tick_ms"]]
+    runs: dict[str, list[dict]] = {label: [] for label, _ in placements}
+    for _ in range(repeat):
+        for label, extra in placements:
+            r = lockstep("five_bus", "eagc", 60.0, 1, extra)
+            floors.append(skeleton(4, 3000)["per_tick_ms"])
+            floor = (floors[-2] + floors[-1]) / 2
+            runs[label].append({"per_tick_ms": r["per_tick_ms"], "wall_s": r["wall_s"],
+                                "skeleton_per_tick_ms": round(floor, 3),
+                                "ratio_to_skeleton": round(r["per_tick_ms"] / floor, 2)})
+            print(f"hosts: overhead {label}: {runs[label][-1]}", file=sys.stderr)
+    out: dict = {"skeleton_per_tick_ms": floors}
+    for label, rs in runs.items():
+        best = min(rs, key=lambda r: r["per_tick_ms"])
+        out[label] = {**best, "median_ratio_to_skeleton": round(statistics.median(
+            r["ratio_to_skeleton"] for r in rs), 2), "runs": rs}
     return out
 
 
