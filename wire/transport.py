@@ -45,6 +45,7 @@ PROOF_WAIT_S = 5.0  # longest wait to see a token known to exist (the launcher's
 NOTHING_HELD = b"eagc: nothing received on this key"  # serve_latest's answer without data
 LIVE_QUIET_ANSWERS = 3  # liveliness answers in a row with no new name end a query
 LIVE_REPLIES = 1 << 16  # room for every token of a run in one liveliness query
+CLOSE_LINGER_S = 0.1  # an interrupted process's session stays open this long after its last put
 
 
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
@@ -159,7 +160,12 @@ class Node:
     def __enter__(self) -> Node:
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        if exc_type is not None and self.host is None and self.sent:
+            # ended by an exception (Ctrl-C, SIGTERM): a session closed at once drops what
+            # it has not yet put on the wire (a stopped plant's last grid message: measured);
+            # a normal end waits for the recorder instead (wire.process.await_recording)
+            time.sleep(CLOSE_LINGER_S)
         self.close()
 
     def close(self) -> None:
