@@ -24,7 +24,14 @@ import time
 from dataclasses import dataclass
 
 from wire.faults import FaultPlan
-from wire.process import AgentKilledError, Hosting, freeze_heap, serve
+from wire.process import (
+    AgentKilledError,
+    Hosting,
+    await_recording,
+    freeze_heap,
+    serve,
+    watch_recording,
+)
 from wire.protocol import Keys, decode_or_none
 from wire.runconf import RunConfig
 from wire.transport import HostSession, Node
@@ -162,11 +169,14 @@ class _Agent(threading.Thread):
 def main(conf: RunConfig, work: HostWork) -> int:
     """Run every agent of ``work`` until all are done; the first one that fails ends the
     host (its line on stderr names the agent), exit code 1."""
-    session = HostSession(conf.endpoint, conf.run_id)
+    session = HostSession(conf.endpoint, conf.run_id, work.host.partition("/")[2],
+                          conf.run_nonce)
     agents: list[_Agent] = []
     try:
         hosting = Hosting(session, work.plan, work.rules, work.seed)
         probe = Node(conf.endpoint, conf.run_id, work.host, nonce=conf.run_nonce, host=session)
+        # the host's session stays open until the recorder has every message (wire.process)
+        recorded = watch_recording(probe) if conf.recorded else None
         failed = threading.Event()
         agents = [_Agent(conf, a, hosting, failed, probe) for a in work.agents]
         freeze_heap()
@@ -183,6 +193,11 @@ def main(conf: RunConfig, work: HostWork) -> int:
             _exit_now(1)
     except KeyboardInterrupt:  # stopped (SIGTERM) while its agents run
         _exit_now(130)
+    if recorded is not None:
+        await_recording(recorded, conf)
+    if session.rejected:  # what reached no agent: payloads on its bundle key that were none
+        print(f"{work.host}: rejected {', '.join(f'{n} {why}' for why, n in session.rejected.items())}",
+              file=sys.stderr, flush=True)
     session.close()  # every agent is done: nothing uses the session any more
     return 0
 

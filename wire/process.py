@@ -15,14 +15,25 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from wire.bundle import UNDECODABLE, BundleError
+from wire.bundle import unpack as unpack_bundle
 from wire.faults import NO_FAULTS, FaultPlan
 from wire.impair import ImpairedInbox, fate_record, inbox_for, receive
 from wire.mailbox import Mailbox, WaitTimeoutError
 from wire.outputs import Numberer, Out
-from wire.protocol import Keys, decode_or_none
+from wire.profiling import dump as dump_profile
+from wire.profiling import profiled
+from wire.protocol import Keys, decode_or_none, encode
 from wire.runconf import RunConfig, impairment_setup
 from wire.supervision import die_with_supervisor, supervised
-from wire.transport import HostSession, IdentityError, Node, UnreachableError
+from wire.transport import (
+    HostSession,
+    IdentityError,
+    Node,
+    Received,
+    UnreachableError,
+    alive_key,
+)
 
 PEER_WAIT_S = 60.0  # how long a process waits for the tokens of its peers
 
@@ -57,7 +68,8 @@ def run_process(name: str, fn: Callable[..., int] | str, *args: Any) -> None:
             module, _, attr = fn.partition(":")
             fn = getattr(importlib.import_module(module), attr)
         freeze_heap()
-        code = fn(*args)
+        code = profiled(fn)(*args)
+        dump_profile(name)
         if os.environ.get("EAGC_CPU_REPORT"):
             ru = resource.getrusage(resource.RUSAGE_SELF)
             print(f"{name}: cpu user {ru.ru_utime:.2f} s sys {ru.ru_stime:.2f} s", file=sys.stderr)
@@ -180,14 +192,59 @@ class Outbox:
         """Publish one message; returns its payload."""
         return self.node.put(out.key, self.numbers.message(out))
 
-    def end_of_stream(self, rejected: dict[str, int] | None = None) -> None:
+    def send_all(self, outs: list[Out], bundle_of: dict[str, str]) -> None:
+        """Publish messages, those on a key of ``bundle_of`` in one bundle per bundle key
+        (wire.bundle), numbered as if each were sent alone."""
+        bundles: dict[str, list[tuple[str, bytes]]] = {}
+        for o in outs:
+            b = bundle_of.get(o.key)
+            if b is None:
+                self.send(o)
+            else:
+                bundles.setdefault(b, []).append((o.key, encode(self.numbers.message(o))))
+        for b, items in bundles.items():
+            self.node.put_bundle(b, items)
+
+    def end_of_stream(self, rejected: dict[str, int] | None = None,
+                      conf: RunConfig | None = None) -> None:
         """Tell the recorder how many data messages this process published, per key, and how
-        many received payloads it rejected, per reason."""
+        many received payloads it rejected, per reason. With ``conf`` of a recorded run
+        (and a session of its own), then wait until the recorder has closed its file
+        (``await_recording``)."""
         key = self.keys.eos(self.node.process)
+        done = None
+        if conf is not None and conf.recorded and self.node.host is None:
+            done = watch_recording(self.node)
         self.node.put(key, self.numbers.end_of_stream(key, rejected))
+        if done is not None:
+            await_recording(done, conf)
 
 
-class _CallbackDriver:
+def watch_recording(node: Node) -> queue.Queue:
+    """A queue that gets the recorder's end of stream and its liveliness changes."""
+    q: queue.Queue = queue.Queue()
+    node.subscribe(Keys(node.run_id).eos("recorder"), q)
+    node.watch_liveliness(alive_key(node.run_id, "recorder"), q)
+    return q
+
+
+def await_recording(watch: queue.Queue, conf: RunConfig) -> None:
+    """Keep the session open until the recorder has closed its complete file (its end of
+    stream arrives on ``watch``, ``watch_recording``) or is gone, at most twice the run's
+    wait timeout. Closed at once, a session drops what it has not yet put on the wire: at
+    the end of an ACTIVSg2000 run, with the recorder far behind, the plant's end of stream
+    never reached it (measured), and the recording was incomplete."""
+    deadline = time.monotonic() + 2 * conf.wait_timeout_s
+    while (left := deadline - time.monotonic()) > 0:
+        try:
+            item = watch.get(timeout=left)
+        except queue.Empty:
+            return
+        if isinstance(item, Received) or not item[1]:  # its eos, or its token gone
+            return
+
+
+class CallbackDriver:
     """Runs ``_advance`` under the mailbox lock after every delivery (in the Zenoh callback
     that delivered it) until it reports the end; the main thread only waits and raises
     what went wrong in a callback."""
@@ -223,13 +280,18 @@ class _CallbackDriver:
             while not self.done.wait(0.25):
                 self._watchdog()
         finally:
+            # stopped (Ctrl-C, SIGTERM) or done: a callback in a tick now ends it, none starts
+            # another. Only then the lock: the callbacks, taking it tick after tick, could
+            # keep this thread from it for many ticks (a stopped plant ticked on for ~25,
+            # whose messages the recorder, stopped after it, never got)
+            self.done.set()
             with box.lock:
                 box.on_filed = None
         if self.error is not None:
             raise self.error
 
 
-class LockstepDriver(_CallbackDriver):
+class LockstepDriver(CallbackDriver):
     """Lock-step semantics run where the messages arrive: every delivery to the mailbox
     lets the logic compute as many ticks as its inputs allow, so a tick costs no hand-over
     to another thread. Ticks start..n_ticks, exactly the messages needed from live senders;
@@ -291,7 +353,7 @@ def run_lockstep(logic, box: Mailbox, outbox: Outbox, n_ticks: int,
     LockstepDriver(logic, box, outbox, n_ticks, inbox, plan, start).run()
 
 
-class RealtimeDriver(_CallbackDriver):
+class RealtimeDriver(CallbackDriver):
     """Real time, also run where the messages arrive: on each newer message on the trigger
     key the logic computes that tick (if it acts then) with the newest of its other inputs.
     Ends after the last tick or when the plant's end of stream arrives."""
@@ -347,6 +409,27 @@ def send_fates(box: Mailbox, outbox: Outbox, k: int) -> None:
 def rejected_counts(box: Mailbox, inbox: ImpairedInbox | None) -> dict[str, int]:
     """What a process rejected, by reason: in its mailbox and in its impairment layer."""
     return dict(box.rejected + (inbox.rejected if inbox is not None else Counter()))
+
+
+class BundleFiler:
+    """Files the messages of bundles (wire.bundle) that are on one of ``keys`` into a
+    mailbox, each as if it had arrived alone; a payload that is no bundle is rejected
+    and counted."""
+
+    def __init__(self, box: Mailbox, keys: list[str]):
+        self.box, self.keys = box, frozenset(keys)
+
+    def put(self, item: Received) -> None:
+        try:
+            inner = unpack_bundle(item.payload)
+        except BundleError:
+            with self.box.lock:
+                self.box.rejected[UNDECODABLE] += 1
+            return
+        mine = [Received(k, d, item.sent_ns, item.recv_ns, a) for k, d, a in inner
+                if k in self.keys]
+        if mine:
+            self.box.put_many(mine)
 
 
 def subscribe_inputs(node: Node, keys: list[str], timeout_s: float) -> Mailbox:
@@ -413,7 +496,7 @@ def serve(conf: RunConfig, process: str, build, realtime, watch=None,
             realtime(logic, box, out, n_ticks, plant_eos, conf, plan, start)
         if done is not None:
             done.set()
-        out.end_of_stream(rejected_counts(box, inbox))
+        out.end_of_stream(rejected_counts(box, inbox), conf)
     return 0
 
 
