@@ -88,14 +88,14 @@ def area_step(prm: AreaParams, st: AreaState, z_c: np.ndarray, tie_export: float
     if prm.v_min is None or not prm.anti_windup:
         return AreaState(tie_integral, z_r, st.z_r_lowpass), v_up
     live = prm.gain > 0
-    total = float(np.sum(v_up))
-    lo, hi = float(np.sum(prm.v_min[live])), float(np.sum(prm.v_max[live]))
+    total = float(v_up.sum())  # (array methods: np.sum's wrapper costs more than the sum)
+    lo, hi = float(prm.v_min[live].sum()), float(prm.v_max[live].sum())
     push = UP if tie_dev < 0 else DOWN  # a short area (importing) drives z_r down, v up
     if (total > hi or total < lo) and live.any():
         # back-calculation: the tie integral that puts the area's command exactly at what
         # its units can deliver together, so it leaves the limit as soon as the need turns
-        z_r = (float(np.sum(prm.share * v_s)) - (hi if total > hi else lo)) / float(
-            np.sum(prm.gain))
+        z_r = (float((prm.share * v_s).sum()) - (hi if total > hi else lo)) / float(
+            prm.gain.sum())
         tie_integral = z_r - area_interaction(z_c, 0.0)
         v_up = lqr_commands(prm, z_r, v_s)
     elif tie_dev != 0 and blocked(push, limited, prm.gain):
@@ -123,9 +123,9 @@ def _system_coordinated_step(prm: AreaParams, st: AreaState, z_c: np.ndarray, v_
 def _within_range(prm: AreaParams, v_up: np.ndarray) -> np.ndarray:
     """The commands as they are while every unit can follow; else the same total re-shared
     to the units with headroom."""
-    if np.all(v_up <= prm.v_max) and np.all(v_up >= prm.v_min):
+    if (v_up <= prm.v_max).all() and (v_up >= prm.v_min).all():
         return v_up
-    return water_fill(float(np.sum(v_up)), prm.gain, prm.v_min, prm.v_max)
+    return water_fill(float(v_up.sum()), prm.gain, prm.v_min, prm.v_max)
 
 
 # --- conventional AGC -----------------------------------------------------------------

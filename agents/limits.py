@@ -96,4 +96,4 @@ def blocked(direction: float, flags: np.ndarray | None, weights: np.ndarray,
     if v is not None:
         tol = 1e-12
         stuck |= (v >= hi - tol) if direction > 0 else (v <= lo + tol)
-    return bool(np.all(stuck[act]))
+    return bool(stuck[act].all())

@@ -216,10 +216,11 @@ class AreaLogic:
                 self.v_up = cmd
             ace = tie_export - prm.tie_schedule + self.bias * (freq - 1.0)
             out.append(Out(self.zr_key, "zr", k, now, per.ttl(per.system),
-                           {"z_r": self.st.z_r, "ace": ace, "tie_integral": self.st.tie_integral,
-                            "z_r_lowpass": self.st.z_r_lowpass,
-                            "agc_integral": self.agc_st.integral,
-                            "agc_filter": self.agc_st.ace_filtered}))
+                           {"z_r": float(self.st.z_r), "ace": float(ace),
+                            "tie_integral": float(self.st.tie_integral),
+                            "z_r_lowpass": float(self.st.z_r_lowpass),
+                            "agc_integral": float(self.agc_st.integral),
+                            "agc_filter": float(self.agc_st.ace_filtered)}))
         if self.base == "agc" and per.is_agc_tick(k):
             self.agc_st, self.v_up = agc_step(agc, self.agc_st, tie_export, freq,
                                               self.limited.copy())

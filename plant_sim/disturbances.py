@@ -40,20 +40,30 @@ class Disturbances:
         The factors of an event at the (few) stage times are Python floats, the same IEEE
         operations as elementwise numpy on them: this runs on every integrator step."""
         ts = np.atleast_1d(ts)
-        out = np.ones((self.n_load, len(ts)))
         times = ts.tolist()
+        if all(self.load_event_every):  # every event scales every load: one row, broadcast
+            row = [1.0] * len(times)
+            for ev in self.load_events:
+                row = [r * f for r, f in zip(row, self._factors(ev, times), strict=True)]
+            out = np.empty((self.n_load, len(times)))
+            out[:] = row
+            return out
+        out = np.ones((self.n_load, len(ts)))
         for ev, every in zip(self.load_events, self.load_event_every, strict=True):
-            if ev.kind == "load_step":
-                f = [ev.value if t > ev.t else 1.0 for t in times]
-            else:  # load_ramp: 1 at t, value at t_end
-                span = max(ev.t_end - ev.t, 1e-12)
-                f = [1.0 + min(max((t - ev.t) / span, 0.0), 1.0) * (ev.value - 1.0)
-                     for t in times]
+            f = self._factors(ev, times)
             if every:  # the event scales every load: no gather
                 out *= f
             else:
                 out[ev.targets] *= f
         return out
+
+    @staticmethod
+    def _factors(ev: Event, times: list[float]) -> list[float]:
+        """A load event's factor at each time (floats: numpy's elementwise operations)."""
+        if ev.kind == "load_step":
+            return [ev.value if t > ev.t else 1.0 for t in times]
+        span = max(ev.t_end - ev.t, 1e-12)  # load_ramp: 1 at t, value at t_end
+        return [1.0 + min(max((t - ev.t) / span, 0.0), 1.0) * (ev.value - 1.0) for t in times]
 
     def res_scale(self, ts: np.ndarray) -> np.ndarray:
         """Multiplier on each RES's operating-point active power: (n_res, len(ts))."""

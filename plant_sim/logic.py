@@ -41,6 +41,11 @@ class PlantLogic:
         self.keys = keys
         self.u_keys = [keys.u(g) for g in self.gens]
         self.meas_keys = [keys.meas(g) for g in self.gens]
+        self.tie_keys = [keys.tie(a) for a in self.areas]
+        self.grid_key = keys.grid()
+        # the grid's per-area value names: every area's tie export, then every area's freq
+        self.grid_area_names = [*grid_area_values({a: 0.0 for a in self.areas},
+                                                  {a: 0.0 for a in self.areas})]
         self.u = np.zeros(len(self.gens))
         self.u_msg: list[Message | None] = [None] * len(self.gens)
         self._areas_at: tuple[int, AreaMeasurement] | None = None  # (tick, its measurement)
@@ -71,9 +76,10 @@ class PlantLogic:
         if not self.per.sends_commands(k, self.control):
             return []
         am = self._area_measurements(k)
-        return [Out(self.keys.tie(a), "tie", k, k * self.tick, self.tie_ttl,
-                    {"tie_export": am.tie_export[j], "freq": am.freq[j]})
-                for j, a in enumerate(self.areas)]
+        t = k * self.tick
+        return [Out(key, "tie", k, t, self.tie_ttl, {"tie_export": tie, "freq": f})
+                for key, tie, f in zip(self.tie_keys, am.tie_export.tolist(), am.freq.tolist(),
+                                       strict=True)]
 
     def monitor(self, k: int) -> list[Out]:
         """Whole-plant monitoring values of tick k (computed while the agents work: the
@@ -83,10 +89,10 @@ class PlantLogic:
         dx = None if is_phasor(sim.case) else sim.network_derivative(self.u)
         eb = energy_balance(sim.plant, x, dx, self._generator_measurements(k).p_e)
         am = self._area_measurements(k)
-        return [Out(self.keys.grid(), "grid", k, k * self.tick, self.ttl, {
-            "load_p": eb.loads, "res_p": eb.res, "energy_residual": eb.residual,
-            **grid_area_values(dict(zip(self.areas, am.tie_export, strict=True)),
-                               dict(zip(self.areas, am.freq, strict=True)))})]
+        val = {"load_p": eb.loads, "res_p": eb.res, "energy_residual": eb.residual}
+        val.update(zip(self.grid_area_names, am.tie_export.tolist() + am.freq.tolist(),
+                       strict=True))
+        return [Out(self.grid_key, "grid", k, k * self.tick, self.ttl, val)]
 
     def _generator_measurements(self, k: int) -> GeneratorMeasurement:
         """The generators' measurement at tick k (x(t_k)), computed once for meas and grid."""

@@ -140,3 +140,14 @@ def test_load_scale_equals_the_elementwise_formula(five):
             f = 1.0 + np.clip((ts - ev.t) / (ev.t_end - ev.t), 0.0, 1.0) * (ev.value - 1.0)
         want[ev.targets] *= f
     assert np.array_equal(d.load_scale(ts), want)
+    every = with_scenario(five, {"duration_s": 10.0, "event": c.raw["scenario"]["event"][1:]})
+    d_every = build_disturbances(every)  # every event on every load: one broadcast row
+    assert d_every.load_event_every == (True, True)
+    want_every = np.ones((c.loads.n, len(ts)))
+    for ev in d_every.load_events:
+        if ev.kind == "load_step":
+            want_every *= np.where(ts > ev.t, ev.value, 1.0)
+        else:
+            want_every *= 1.0 + np.clip((ts - ev.t) / (ev.t_end - ev.t), 0.0, 1.0) * (
+                ev.value - 1.0)
+    assert np.array_equal(d_every.load_scale(ts), want_every)
