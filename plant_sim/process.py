@@ -19,10 +19,10 @@ from plant_sim.logic import PlantLogic
 from wire.bundle import plant_to_host_key
 from wire.faults import FaultPlan
 from wire.impair import receive
-from wire.mailbox import Mailbox, WaitTimeoutError
+from wire.mailbox import Mailbox
 from wire.process import (
     BundleFiler,
-    CallbackDriver,
+    LockstepTicks,
     Outbox,
     Peers,
     freeze_heap,
@@ -115,7 +115,7 @@ def main(conf: RunConfig) -> int:
     return 0
 
 
-class _PlantTicks(CallbackDriver):
+class _PlantTicks(LockstepTicks):
     """Lock-step ticks ``k..stop-1`` of the plant, run where the u(k) arrive (in the Zenoh
     callback that files the last one, as the agents' ``LockstepDriver``): publish tick k
     (the agents' inputs, then the monitoring values while the agents work), and once every
@@ -124,13 +124,11 @@ class _PlantTicks(CallbackDriver):
 
     def __init__(self, logic: PlantLogic, box: Mailbox, out: Outbox, inbox, plan: FaultPlan,
                  n_ticks: int, monitor, start: int, stop: int, bundle_of: dict[str, str]):
-        super().__init__(box)
+        super().__init__(box, start, time.monotonic())
         self.logic, self.out, self.inbox, self.plan = logic, out, inbox, plan
         self.bundle_of = bundle_of
-        self.n_ticks, self.monitor, self.k, self.stop = n_ticks, monitor, start, stop
+        self.n_ticks, self.monitor, self.stop = n_ticks, monitor, stop
         self.published = False  # tick k's outputs are out
-        self.missing: list[tuple[str, int]] = []
-        self.progress = time.monotonic()
 
     def _fate_key(self, key: str) -> str:
         return self.out.keys.fate("plant", key)
@@ -158,15 +156,6 @@ class _PlantTicks(CallbackDriver):
             self.k, self.published = k + 1, False
             self.progress = time.monotonic()
         return True
-
-    def _watchdog(self) -> None:
-        box = self.box
-        if time.monotonic() - self.progress > box.timeout_s:
-            with box.lock:
-                gone = [w for w in self.missing if not box.has(*w)]
-            key, tick = gone[0] if gone else ("?", self.k)
-            raise WaitTimeoutError(f"no message on {key} for tick {tick} within "
-                                   f"{box.timeout_s:g} s")
 
 
 def _run_lockstep(logic: PlantLogic, box: Mailbox, out: Outbox, inbox, plan: FaultPlan,

@@ -291,7 +291,28 @@ class CallbackDriver:
             raise self.error
 
 
-class LockstepDriver(CallbackDriver):
+class LockstepTicks(CallbackDriver):
+    """A callback driver of lock-step ticks: ``k`` is the tick in progress, ``missing`` the
+    (key, tick) messages it waits for and ``progress`` when it last advanced; waiting longer
+    than the mailbox's ``timeout_s`` is an error naming the first message still missing."""
+
+    def __init__(self, box: Mailbox, k: int, progress: float):
+        super().__init__(box)
+        self.k = k
+        self.missing: list[tuple[str, int]] = []
+        self.progress = progress
+
+    def _watchdog(self) -> None:
+        box = self.box
+        if time.monotonic() - self.progress > box.timeout_s:
+            with box.lock:
+                gone = [w for w in self.missing if not box.has(*w)]
+            key, tick = gone[0] if gone else ("?", self.k)
+            raise WaitTimeoutError(f"no message on {key} for tick {tick} within "
+                                   f"{box.timeout_s:g} s")
+
+
+class LockstepDriver(LockstepTicks):
     """Lock-step semantics run where the messages arrive: every delivery to the mailbox
     lets the logic compute as many ticks as its inputs allow, so a tick costs no hand-over
     to another thread. Ticks start..n_ticks, exactly the messages needed from live senders;
@@ -301,16 +322,13 @@ class LockstepDriver(CallbackDriver):
     def __init__(self, logic, box: Mailbox, outbox: Outbox, n_ticks: int,
                  inbox: ImpairedInbox | None = None, plan: FaultPlan | None = None,
                  start: int = 0):
-        super().__init__(box)
+        # the first tick may wait for the plant, which waits for every token first
+        super().__init__(box, start, time.monotonic() + max(PEER_WAIT_S, box.timeout_s))
         self.logic, self.outbox, self.n_ticks = logic, outbox, n_ticks
         self.inbox, self.plan, self.start = inbox, plan or NO_FAULTS, start
         self.receiver = outbox.node.process
         self.inputs = logic.inputs()
         self.kill = self.plan.kill_tick(self.receiver)
-        self.k = start
-        self.missing: list[tuple[str, int]] = []
-        # the first tick may wait for the plant, which waits for every token first
-        self.progress = time.monotonic() + max(PEER_WAIT_S, box.timeout_s)
 
     def _fate_key(self, key: str) -> str:
         return self.outbox.keys.fate(self.receiver, key)
@@ -336,14 +354,6 @@ class LockstepDriver(CallbackDriver):
             self.progress = time.monotonic()
         return True
 
-    def _watchdog(self) -> None:
-        box = self.box
-        if time.monotonic() - self.progress > box.timeout_s:
-            with box.lock:
-                gone = [w for w in self.missing if not box.has(*w)]
-            key, tick = gone[0] if gone else ("?", self.k)
-            raise WaitTimeoutError(f"no message on {key} for tick {tick} within "
-                                   f"{box.timeout_s:g} s")
 
 
 def run_lockstep(logic, box: Mailbox, outbox: Outbox, n_ticks: int,
