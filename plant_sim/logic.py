@@ -16,7 +16,7 @@ from plant_sim.simulator import PlantSimulator
 from topology.case import Case
 from topology.periods import periods_of
 from wire.outputs import Out
-from wire.protocol import Keys, Message, grid_area_values, stale
+from wire.protocol import Keys, Message, grid_area_names, stale
 
 
 class PlantLogic:
@@ -43,9 +43,7 @@ class PlantLogic:
         self.meas_keys = [keys.meas(g) for g in self.gens]
         self.tie_keys = [keys.tie(a) for a in self.areas]
         self.grid_key = keys.grid()
-        # the grid's per-area value names: every area's tie export, then every area's freq
-        self.grid_area_names = [*grid_area_values({a: 0.0 for a in self.areas},
-                                                  {a: 0.0 for a in self.areas})]
+        self.grid_area_names = grid_area_names(self.areas)
         self.u = np.zeros(len(self.gens))
         self.u_msg: list[Message | None] = [None] * len(self.gens)
         self._areas_at: tuple[int, AreaMeasurement] | None = None  # (tick, its measurement)

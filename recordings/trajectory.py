@@ -16,7 +16,7 @@ import numpy as np
 
 from agents.params import natural_bias
 from topology.case import Case
-from wire.protocol import GRID_AREA_FIELDS, Message, decode_or_none, grid_area_field
+from wire.protocol import Message, decode_or_none, grid_area_names
 
 
 def trajectories(case: Case, messages: Iterable[tuple[str, bytes | Message | None]]
@@ -46,8 +46,7 @@ class TrajectoryBuilder:
         self.areas = [str(a) for a in case.areas.ids]
         # the grid's three values, then each area's tie export, then each area's frequency
         self._grid_fields = ("load_p", "res_p", "energy_residual",
-                             *(grid_area_field(f, a) for f in GRID_AREA_FIELDS
-                               for a in self.areas))
+                             *grid_area_names(self.areas))
         self._rows: dict[str, tuple[array, array]] = {}  # key -> (ticks, values flat)
         self._grid = (array("q"), array("d"))
         # key -> (layer, id, kind, the value names taken, or None: not taken)

@@ -3,14 +3,12 @@ second core while the caller computes.
 
 ``WriterProcess`` has ``McapSink``'s writing methods (``write``, ``metadata``, ``attach``,
 ``close``, and ``write_message`` for a message of the caller's own, which the writer
-encodes). The caller's side only appends each message to a batch (columns of key numbers,
-time stamps, sequence numbers and sizes, and the payloads; or the message's fields) and
-hands a batch to the writer
-every ``BATCH_MESSAGES`` messages over a pipe (the stdin of a fresh interpreter); the
-writer writes every message to the MCAP file (``recordings.mcapio.McapSink``) and feeds its
-decoded payload, in recorded order, to the ``RunSummarizer`` it was given, which comes
-back whole from ``close``. The
-file and the summary are those ``McapSink`` and the summarizer would make in the caller's
+encodes). The caller's side only appends each message to a list (its payload, or the
+message's fields) and hands the list, pickled, to the writer every ``BATCH_MESSAGES``
+messages over a pipe (the stdin of a fresh interpreter); the writer writes every message
+to the MCAP file (``recordings.mcapio.McapSink``) and feeds its decoded payload, in
+recorded order, to the ``RunSummarizer`` it was given, which comes back whole from
+``close``. The file and the summary are those ``McapSink`` and the summarizer would make in the caller's
 process. A writer that fails makes the caller's next call raise RecordingError naming
 why; what it wrote before stays a readable (recoverable) file.
 """
@@ -22,7 +20,6 @@ import signal
 import struct
 import subprocess
 import sys
-from array import array
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +27,7 @@ from recordings.errors import RecordingError
 from wire.protocol import Message
 from wire.supervision import die_with_supervisor, supervising
 
-BATCH_MESSAGES = 2048  # messages framed before a batch goes to the writer
+BATCH_MESSAGES = 2048  # messages held before a batch goes to the writer
 
 
 class WriterProcess:
@@ -42,37 +39,22 @@ class WriterProcess:
             self._proc = subprocess.Popen([sys.executable, "-m", "recordings.writer"],
                                           stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                           stderr=subprocess.PIPE)
-        self._keys: dict[str, int] = {}
-        self._new_keys: list[str] = []
-        self._columns = _Columns()
-        self._messages: list[tuple] = []  # (key, message fields, log ns), encoded there
+        # what is written, in call order: (key, payload, log ns, publish ns, seq) as sent,
+        # or (key, a message's fields, log ns) of the caller's own, encoded by the writer
+        self._pending: list[tuple] = []
         self._closed = False
         self._frame(_CALL, pickle.dumps((str(path), library, summarizer)))
 
     def write(self, key: str, data: bytes, recv_ns: int, sent_ns: int, seq: int) -> None:
-        if self._messages:  # the file keeps the order of the calls
-            self._send()
-        n = self._keys.get(key)
-        if n is None:
-            n = self._keys[key] = len(self._keys)
-            self._new_keys.append(key)
-        c = self._columns
-        c.key.append(n)
-        c.log.append(recv_ns)
-        c.publish.append(sent_ns or recv_ns)
-        c.seq.append(seq)
-        c.size.append(len(data))
-        c.data.append(data)
-        if len(c.data) >= BATCH_MESSAGES:
+        self._pending.append((key, data, recv_ns, sent_ns or recv_ns, seq))
+        if len(self._pending) >= BATCH_MESSAGES:
             self._send()
 
     def write_message(self, key: str, msg: Message, log_ns: int) -> None:
         """A message of the caller's own, encoded by the writer (``wire.protocol.encode``,
         publish time = log time): the caller only appends it to a list."""
-        if self._columns.data:  # the file keeps the order of the calls
-            self._send()
-        self._messages.append((key, tuple(msg), log_ns))
-        if len(self._messages) >= BATCH_MESSAGES:
+        self._pending.append((key, tuple(msg), log_ns))
+        if len(self._pending) >= BATCH_MESSAGES:
             self._send()
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
@@ -85,21 +67,10 @@ class WriterProcess:
         self._frame(_CALL, pickle.dumps(("attach", (name, data, when_ns, media_type))))
 
     def _send(self) -> None:
-        """The framed messages as one batch: the keys first seen, then each column; the
-        caller's own messages as one pickled list."""
-        if self._messages:
-            self._frame(_OWN, pickle.dumps(self._messages, protocol=pickle.HIGHEST_PROTOCOL))
-            self._messages = []
-        c = self._columns
-        if not c.data and not self._new_keys:
-            return
-        keys = "\n".join(self._new_keys).encode()
-        head = _BATCH_HEAD.pack(len(c.data), len(self._new_keys), len(keys))
-        self._frame(_MESSAGES, b"".join([head, keys, c.key.tobytes(), c.log.tobytes(),
-                                         c.publish.tobytes(), c.seq.tobytes(),
-                                         c.size.tobytes(), *c.data]))
-        self._new_keys = []
-        self._columns = _Columns()
+        """What is pending as one pickled batch."""
+        if self._pending:
+            self._frame(_BATCH, pickle.dumps(self._pending, protocol=pickle.HIGHEST_PROTOCOL))
+            self._pending = []
 
     def _frame(self, kind: int, data: bytes) -> None:
         """One length-prefixed frame to the writer (kind _END: the end)."""
@@ -116,7 +87,7 @@ class WriterProcess:
         return last[-1] if last else f"exit code {self._proc.returncode}"
 
     def close(self) -> Any | None:
-        """Write what is framed, finish the file; returns the summarizer fed in the writer."""
+        """Write what is pending, finish the file; returns the summarizer fed in the writer."""
         if self._closed:
             return None
         self._closed = True
@@ -135,19 +106,8 @@ class WriterProcess:
         return pickle.loads(out)
 
 
-class _Columns:
-    """A batch in the making: per message its key number, log and publish time (ns),
-    sequence number, payload size, and the payloads."""
-
-    def __init__(self) -> None:
-        self.key, self.size = array("I"), array("I")
-        self.log, self.publish, self.seq = array("q"), array("q"), array("q")
-        self.data: list[bytes] = []
-
-
-_MESSAGES, _CALL, _OWN, _END = 1, 2, 3, 0  # frame kinds
+_BATCH, _CALL, _END = 1, 2, 0  # frame kinds
 _FRAME_HEAD = struct.Struct("<BQ")  # kind, bytes
-_BATCH_HEAD = struct.Struct("<III")  # messages, new keys, bytes of the new keys
 
 
 def _read_frame(stream) -> tuple[int, bytes]:
@@ -161,28 +121,6 @@ def _read_frame(stream) -> tuple[int, bytes]:
     return kind, data
 
 
-def _unbatch(data: bytes, keys: list[str]):
-    """(key, payload, log ns, publish ns, seq) of each message of a batch; the keys first
-    seen in it are appended to ``keys``."""
-    n, n_new, key_bytes = _BATCH_HEAD.unpack_from(data, 0)
-    at = _BATCH_HEAD.size
-    if n_new:
-        keys.extend(data[at:at + key_bytes].decode().split("\n"))
-    at += key_bytes
-    cols = []
-    for code in ("I", "q", "q", "q", "I"):
-        col = array(code)
-        col.frombytes(data[at:at + n * col.itemsize])
-        at += n * col.itemsize
-        cols.append(col)
-    key, log, publish, seq, size = cols
-    view = memoryview(data)
-    for i in range(n):
-        end = at + size[i]
-        yield keys[key[i]], bytes(view[at:end]), log[i], publish[i], seq[i]
-        at = end
-
-
 def serve() -> None:
     """The writer: unframe each batch into the MCAP file and the summarizer until the end,
     finish the file, print the fed summarizer (pickled) on stdout."""
@@ -194,20 +132,19 @@ def serve() -> None:
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
     path, library, summarizer = pickle.loads(_read_frame(stdin)[1])
     sink = McapSink(Path(path), library=library)
-    keys: list[str] = []
     add = summarizer.add if summarizer is not None else None
     try:
         while (frame := _read_frame(stdin))[0] != _END:
             kind, data = frame
-            if kind == _OWN:
-                for key, fields, log_ns in pickle.loads(data):
-                    payload = encode(Message(*fields))
-                    sink.write(key, payload, log_ns, log_ns, fields[2])
-                    if add is not None:
-                        add(key, decode_or_none(payload))
-            elif kind == _MESSAGES:
-                for key, payload, log_ns, pub_ns, seq in _unbatch(data, keys):
-                    sink.write(key, payload, log_ns, pub_ns, seq)
+            if kind == _BATCH:
+                for record in pickle.loads(data):
+                    if len(record) == 3:  # the caller's own message: encoded here
+                        key, fields, log_ns = record
+                        payload = encode(Message(*fields))
+                        sink.write(key, payload, log_ns, log_ns, fields[2])
+                    else:
+                        key, payload, log_ns, pub_ns, seq = record
+                        sink.write(key, payload, log_ns, pub_ns, seq)
                     if add is not None:
                         add(key, decode_or_none(payload))
             else:

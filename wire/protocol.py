@@ -169,6 +169,12 @@ def _is_grid_area_value(field: str) -> bool:
 _MEMBER_FIELD = {"eos": _is_eos_count, "grid": _is_grid_area_value}  # kinds with such values
 
 
+def grid_area_names(areas: list[str]) -> list[str]:
+    """The per-area value names of a grid message, in order: every area's tie export, then
+    every area's frequency."""
+    return [grid_area_field(name, a) for name in GRID_AREA_FIELDS for a in areas]
+
+
 def grid_area_values(tie_export: dict[str, float], freq: dict[str, float]) -> dict[str, float]:
     """The per-area values of a grid message, from {area id: value} of each quantity."""
     return {**{grid_area_field("tie_export", a): v for a, v in tie_export.items()},
