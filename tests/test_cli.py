@@ -56,3 +56,20 @@ def test_bad_duration_is_one_line_exit_2(tmp_path):
     assert res.stderr.strip().splitlines() == [
         "eagc simulate: error: --duration must be at least 1 s (got -3.0): the metrics "
         "need that much of a run"]
+
+
+def test_unusable_profile_folder_is_one_line_exit_2_before_any_process(tmp_path):
+    """EAGC_PROFILE_DIR under a file: the run refuses at once, naming the variable, instead
+    of every process failing at its end with the run's work done."""
+    import os
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    res = subprocess.run([sys.executable, "-m", "eagc.cli", "run", "five_bus", "--duration", "1",
+                          "--out", str(tmp_path / "run")], capture_output=True, text=True,
+                         env={**os.environ, "EAGC_PROFILE_DIR": str(blocker / "profiles")},
+                         timeout=120)
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines() == [
+        f"eagc run: error: EAGC_PROFILE_DIR={blocker / 'profiles'}: Not a directory"]
+    assert not (tmp_path / "run").exists()

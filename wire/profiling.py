@@ -26,6 +26,20 @@ def enabled() -> bool:
     return PROFILE_DIR is not None
 
 
+def problem() -> str | None:
+    """Why ``EAGC_PROFILE_DIR`` cannot take the profiles (None: unset, or a writable folder,
+    made if need be): a run checks it before it starts any process."""
+    if PROFILE_DIR is None:
+        return None
+    try:
+        Path(PROFILE_DIR).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return f"EAGC_PROFILE_DIR={PROFILE_DIR}: {exc.strerror or exc}"
+    if not os.access(PROFILE_DIR, os.W_OK):
+        return f"EAGC_PROFILE_DIR={PROFILE_DIR}: not writable"
+    return None
+
+
 def _profile_of_thread() -> cProfile.Profile:
     tid = threading.get_ident()
     prof = _profiles.get(tid)

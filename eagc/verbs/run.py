@@ -145,6 +145,10 @@ def check_run_arguments(args: argparse.Namespace) -> None:
         raise UsageError(f"--speed must be a positive number up to {MAX_SPEED:g} "
                          f"(got {args.speed})")
     check_duration(args.duration)
+    from wire.profiling import problem
+
+    if (why := problem()) is not None:
+        raise UsageError(why)
     if args.run_id is not None:
         try:
             check_id("--run-id", args.run_id)
