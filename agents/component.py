@@ -119,3 +119,29 @@ def component_step(prm: ComponentParams, st: ComponentState, p_e: PerGen,
     u, v_applied, limited = governor_input(prm, v_c + v_up, st.v_applied)
     lowpass = st.p_e_lowpass + alpha * highpass
     return ComponentState(lowpass, z_c, v_applied, limited), u
+
+
+def supervised_step(prm: ComponentParams, st: ComponentState, p_e: PerGen, v_up: PerGen,
+                    v_command: PerGen, supervised: PerGen, decay: float,
+                    local_control: bool = True, first_tick: bool = False
+                    ) -> tuple[ComponentState, PerGen, PerGen]:
+    """One period of a generator agent with its area's command, or without a usable one.
+
+    Where ``supervised`` (the area's last command is within its time to live) the upper-layer
+    command is ``v_command``; elsewhere the last ``v_up`` fades by ``decay`` and z_c holds
+    (nobody acts on it while the area is gone: no wind-up to release on its return; its last
+    value is what the area knows), except at the first tick. Returns (state, v_up, u_AGC).
+    Elementwise: one unit's floats (a generator agent) or arrays over units (a bank of
+    them, agents.bank), the same numbers.
+    """
+    if type(p_e) is float:
+        v_up = v_command if supervised else v_up * decay
+        new, u = component_step(prm, st, p_e, v_up, local_control=local_control)
+        if not supervised and not first_tick:
+            new = new._replace(z_c=st.z_c)
+        return new, v_up, u
+    v_up = np.where(supervised, v_command, v_up * decay)
+    new, u = component_step(prm, st, p_e, v_up, local_control=local_control)
+    if not first_tick:
+        new = new._replace(z_c=np.where(supervised, new.z_c, st.z_c))
+    return new, v_up, u

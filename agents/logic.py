@@ -30,7 +30,7 @@ from agents.area import (
 from agents.component import (
     ComponentParams,
     ComponentState,
-    component_step,
+    supervised_step,
 )
 from agents.lqr import OverLive
 from agents.params import CONTROL_MODES, AgentParams, Periods
@@ -63,6 +63,7 @@ class GenLogic:
         self.cmd: Message | None = None  # last usable area command
         self.p_e = self.own.p_ref  # held when no measurement is usable
         self._u_ttl, self._zc_ttl = periods.ttl(1), periods.ttl(periods.area)  # s
+        self._decay = periods.decay(1)  # of a faded command, per tick
         self._resync_lowpass = False
 
     def resume(self, last_zc: Message | None) -> None:
@@ -88,22 +89,16 @@ class GenLogic:
         tick, per = self.per.tick, self.per
         self.cmd = msgs.get(self.cmd_key, self.cmd)
         supervised = self.cmd is not None and not stale(self.cmd, k * tick)
-        if supervised:  # a Python float: the agent's law runs on floats (agents.component)
-            self.v_up = float(self.cmd.val["v_up"])
-        else:  # no usable command from the area: let the last one fade out
-            self.v_up *= per.decay(1)
+        # a Python float: the agent's law runs on floats (agents.component)
+        v_command = float(self.cmd.val["v_up"]) if supervised else 0.0
         if self.meas_key in msgs:
             self.p_e = float(msgs[self.meas_key].val["p_e"])
         if self._resync_lowpass:
             self.state = self.state._replace(p_e_lowpass=self.p_e - self.own.p_ref)
             self._resync_lowpass = False
-        before = self.state
-        self.state, u = component_step(self.own, self.state, self.p_e, self.v_up,
-                                       local_control=self.local)
-        if not supervised and k > 0:
-            # nobody acts on z_c while the area is gone: hold it (no wind-up to release
-            # on the area's return); its last value is what the area knows
-            self.state = self.state._replace(z_c=before.z_c)
+        self.state, self.v_up, u = supervised_step(
+            self.own, self.state, self.p_e, self.v_up, v_command, supervised, self._decay,
+            local_control=self.local, first_tick=k == 0)
         out = [Out(self.u_key, "u", k, k * tick, self._u_ttl, {"u": float(u)})]
         if per.is_area_tick(k):  # the area reads z_c at its own period only
             out.append(Out(self.zc_key, "zc", k, k * tick, self._zc_ttl,

@@ -5,6 +5,10 @@ as the distributed lock-step run, on the same channel layout, so one analysis pa
 (``eagc report``, ``plot``, ``export``, ``verify``) serves both.
 Order within a tick: plant measurements, generator agents, area agents, coordinator, then
 the plant takes every u(k) and integrates — one order the lock-step semantics allow.
+Where no generator agent's life or inbox differs from another's (no fault of one or of the
+plant, no impairment), one bank runs every generator agent (agents.bank): the plant's meas
+and the units' u pass as arrays and are recorded as batches (wire.outputs.OutBatch), with
+the same bytes as a GenLogic per unit.
 Process faults follow the same rules as the distributed run (wire.faults): a killed
 process sends nothing, a restarted one starts afresh with its numbering from the restart
 tick and re-synchronises from what its upper neighbour last received from it.
@@ -16,6 +20,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from agents.bank import GeneratorBank
 from agents.logic import AreaLogic, GenLogic
 from agents.params import build_agent_params, component_params, periods_of
 from coordinator.logic import CoordinatorLogic
@@ -31,7 +36,7 @@ from topology.delay_budget import with_delay_rules
 from topology.load import resolve_scenario, with_control_mode
 from wire.faults import FaultPlan
 from wire.impair import inbox_for, receive
-from wire.outputs import Numberer, Out
+from wire.outputs import Numberer, Out, OutBatch
 from wire.protocol import Keys, Message
 
 
@@ -40,7 +45,8 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
                       progress: Callable[[float, float], None] | None = None,
                       impairments: tuple = (), seed: int | None = None,
                       observe: Callable[[str, Message], None] | None = None,
-                      summarizer: RunSummarizer | None = None) -> float:
+                      summarizer: RunSummarizer | None = None,
+                      generator_bank: bool = True) -> float:
     """Run the case with every layer's logic in this process; write ``path``. Returns wall s.
 
     ``impairments`` (rule tables) are added to the scenario's; ``seed`` replaces its seed.
@@ -49,7 +55,8 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
     (recordings.writer.WriterProcess), which decodes every recorded message and feeds it to
     ``summarizer`` in the file's order, on the second core; ``summarizer`` holds the run's
     summary on return (``eagc simulate`` builds its summary so, without reading the file
-    back).
+    back). ``generator_bank``: one bank of every generator agent where one fits
+    (agents.bank; False: a GenLogic per unit, the same recording).
     """
     wall0 = time.perf_counter()
     case = with_control_mode(case, control)
@@ -65,18 +72,24 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
     comp = component_params(case, p_ref)
     sp = system_params(per.system * per.tick, float(case.control["eagc"]["Q_system"]),
                        case.areas.R_system)
-    make = {f"gen/{g}": (lambda g=g: GenLogic(case, comp, per, control, keys, str(g)))
-            for g in case.gens.ids}
+    plan = FaultPlan.for_case(case)
+    gen_names = [f"gen/{g}" for g in case.gens.ids]
+    # one bank for every generator agent while none differs from another (agents.bank)
+    bankable = generator_bank and not rules and all(
+        plan.kill_tick(name) is None for name in ("plant", *gen_names))
+    bank = GeneratorBank(case, comp, per, control, keys) if bankable else None
+    make = {} if bank is not None else {
+        f"gen/{g}": (lambda g=g: GenLogic(case, comp, per, control, keys, str(g)))
+        for g in case.gens.ids}
     make.update({f"area/{a}": (lambda a=a: AreaLogic(case, prm, control, keys, str(a)))
                  for a in case.areas.ids})
     make["coordinator"] = lambda: CoordinatorLogic(case, sp, per, control, keys)
     agents = {name: build() for name, build in make.items()}
-    names = ["plant", *agents]
+    names = ["plant", *(gen_names if bank is not None else ()), *agents]
     numbers = {name: Numberer(name) for name in names}
     seed = case.scenario.impairment_seed if seed is None else seed
     inboxes = {name: inbox_for(rules, seed, name, per.tick) for name in names}
     inbox: dict[tuple[str, int], Message] = {}
-    plan = FaultPlan.for_case(case)
     start = dict.fromkeys(names, 0)  # tick each process's current life began
     receivers = {}  # input key -> the processes subscribed to it
     for name, logic in (("plant", plant), *agents.items()):
@@ -96,6 +109,13 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
     faulty = bool(plan.ticks)  # without faults nobody is ever down, nobody restarts
     write, receivers_of = sink.write_message, receivers.get
 
+    def deliver(key: str, msg: Message) -> None:
+        inbox[(key, msg.tick)] = msg
+        if faulty:  # held for a restarted process's re-synchronisation
+            for r in receivers_of(key, ()):
+                if not plan.down(r, msg.tick):
+                    held[r][key] = msg
+
     def emit(sender: str, outs: list[Out]) -> None:
         if not outs:
             return
@@ -106,11 +126,28 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
             write(out.key, msg, now)  # encoded by the sink (the writer process's, if one)
             if observe is not None:
                 observe(out.key, msg)
-            inbox[(out.key, msg.tick)] = msg
-            if faulty:  # held for a restarted process's re-synchronisation
-                for r in receivers_of(out.key, ()):
-                    if not plan.down(r, msg.tick):
-                        held[r][out.key] = msg
+            deliver(out.key, msg)
+
+    def emit_batch(batch: OutBatch, delivered: bool = True) -> None:
+        """A batch's messages, each numbered by its sender; ``delivered``: into the inbox
+        (the bank's inputs and outputs go to and from it as arrays)."""
+        now = time.time_ns()
+        seqs = [numbers[s].take(key) for s, key in zip(batch.senders, batch.keys, strict=True)]
+        sink.write_batch(batch, seqs, now)
+        if delivered or observe is not None:
+            for key, msg in zip(batch.keys, batch.messages(seqs), strict=True):
+                if observe is not None:
+                    observe(key, msg)
+                if delivered:
+                    deliver(key, msg)
+
+    def run_bank(k: int) -> None:
+        """Every generator agent's tick k (agents.bank): measurements and u as arrays."""
+        due = per.command_due(k, control)
+        if due is not None:  # what a down area did not send is not there
+            bank.take_commands([inbox.pop((key, due), None) for key in bank.cmd_keys])
+        for batch in bank.step(k, plant.generator_measurement(k).p_e):
+            emit_batch(batch, delivered=batch.kind != "u")
 
     def inputs_of(name: str, logic, need, k: int):
         physical = {key: inbox.pop((key, t)) for key, t in plan.live_needs(need, start[name])}
@@ -145,11 +182,19 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
         for k in range(n_ticks + 1):
             for name in plan.restarting_at(k):
                 restart(name, k)
-            emit("plant", plant.measure(k))
+            if bank is None:
+                emit("plant", plant.measure(k))
+            else:
+                emit_batch(plant.generator_batch(k), delivered=False)
+                emit("plant", plant.area_local(k) + plant.monitor(k))
+                run_bank(k)
             for name, logic in list(agents.items()):
                 if not (faulty and plan.down(name, k)):
                     run(name, logic, k)
-            plant.apply(inputs_of("plant", plant, plant.needs(k), k), k)
+            if bank is None:
+                plant.apply(inputs_of("plant", plant, plant.needs(k), k), k)
+            else:
+                plant.apply_fresh(bank.u)
             if k % per.system == 0:  # measurements nobody consumes (none is needed so old)
                 for key in [key for key in inbox if key[1] <= k - 2 * per.system]:
                     del inbox[key]

@@ -15,8 +15,10 @@ from plant_sim.phasor import is_phasor
 from plant_sim.simulator import PlantSimulator
 from topology.case import Case
 from topology.periods import periods_of
-from wire.outputs import Out
-from wire.protocol import Keys, Message, grid_area_names, stale
+from wire.outputs import Out, OutBatch
+from wire.protocol import KINDS, Keys, Message, grid_area_names, stale
+
+MEAS_FIELDS = tuple(KINDS["meas"].fields)  # a meas message's values, in the schema's order
 
 
 class PlantLogic:
@@ -41,6 +43,8 @@ class PlantLogic:
         self.keys = keys
         self.u_keys = [keys.u(g) for g in self.gens]
         self.meas_keys = [keys.meas(g) for g in self.gens]
+        self._meas_keys = tuple(self.meas_keys)
+        self._plant_senders = ("plant",) * len(self.gens)
         self.tie_keys = [keys.tie(a) for a in self.areas]
         self.grid_key = keys.grid()
         self.grid_area_names = grid_area_names(self.areas)
@@ -62,12 +66,15 @@ class PlantLogic:
 
     def generator_local(self, k: int) -> list[Out]:
         """Each generator's meas of tick k (only its own unit's values)."""
-        t, ttl = k * self.tick, self.ttl
-        gm = self._generator_measurements(k)
-        # as Python floats (the values a receiver decodes), zipped: no per-unit array indexing
-        return [Out(key, "meas", k, t, ttl, {"omega": w, "p_e": pe, "p_m": pm, "valve": a})
-                for key, w, pe, pm, a in zip(self.meas_keys, gm.omega.tolist(), gm.p_e.tolist(),
-                                             gm.p_m.tolist(), gm.valve.tolist(), strict=True)]
+        return self.generator_batch(k).outs()
+
+    def generator_batch(self, k: int) -> OutBatch:
+        """Every generator's meas of tick k as one batch (a column per value)."""
+        gm = self.generator_measurement(k)
+        # as Python floats (the values a receiver decodes): no per-unit array indexing
+        return OutBatch("meas", self._plant_senders, self._meas_keys, k, k * self.tick,
+                        self.ttl, MEAS_FIELDS,
+                        tuple(getattr(gm, name).tolist() for name in MEAS_FIELDS))
 
     def area_local(self, k: int) -> list[Out]:
         """Each area's tie of tick k, at the ticks the area agents act (else none)."""
@@ -85,15 +92,16 @@ class PlantLogic:
         sim, x = self.sim, self.sim.x
         # the network's rows of dx/dt (the phasor network stores nothing: none needed)
         dx = None if is_phasor(sim.case) else sim.network_derivative(self.u)
-        eb = energy_balance(sim.plant, x, dx, self._generator_measurements(k).p_e)
+        eb = energy_balance(sim.plant, x, dx, self.generator_measurement(k).p_e)
         am = self._area_measurements(k)
         val = {"load_p": eb.loads, "res_p": eb.res, "energy_residual": eb.residual}
         val.update(zip(self.grid_area_names, am.tie_export.tolist() + am.freq.tolist(),
                        strict=True))
         return [Out(self.grid_key, "grid", k, k * self.tick, self.ttl, val)]
 
-    def _generator_measurements(self, k: int) -> GeneratorMeasurement:
-        """The generators' measurement at tick k (x(t_k)), computed once for meas and grid."""
+    def generator_measurement(self, k: int) -> GeneratorMeasurement:
+        """The generators' measurement at tick k (x(t_k)), computed once for meas, grid and
+        a bank of generator agents in the same process (agents.bank)."""
         if self._gens_at is None or self._gens_at[0] != k:
             self._gens_at = (k, generator_measurements(self.sim.plant, self.sim.x))
         return self._gens_at[1]
@@ -116,6 +124,11 @@ class PlantLogic:
                 self.u[i] = m.val["u"]
             else:
                 self.u[i] *= self.decay
+
+    def apply_fresh(self, u: np.ndarray) -> None:
+        """Hold every generator's u of this tick, all of them received (a bank of generator
+        agents in the same process, agents.bank: none is stale)."""
+        self.u[:] = u
 
     def advance(self) -> None:
         self.sim.advance(self.u, self.tick)

@@ -66,6 +66,25 @@ def _cascade(sos: np.ndarray, x: list[float], zi: np.ndarray) -> list[float]:
     return y
 
 
+def _cascade_columns(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> np.ndarray:
+    """Every column of x (samples along axis 0) through the sections at once, from states
+    zi (n_sections, 2, channels): ``_cascade``'s operations, elementwise over channels."""
+    y = x
+    for (b0, b1, b2, _, a1, a2), (z1, z2) in zip(sos.tolist(), zi, strict=True):
+        out = np.empty_like(y)
+        for i, v in enumerate(y):
+            w = b0 * v + z1
+            z1 = b1 * v - a1 * w + z2
+            z2 = b2 * v - a2 * w
+            out[i] = w
+        y = out
+    return y
+
+
+# channels from which one pass over time with numpy rows beats a Python loop per channel
+COLUMNS_AT_ONCE = 32
+
+
 def sosfiltfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Forward-backward filtering of x along axis 0 (each column a channel), with scipy's
     default padding: odd extension by 3 (2 n_sections + 1) samples."""
@@ -77,6 +96,10 @@ def sosfiltfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
         raise ValueError(f"the signal needs more than {pad} samples (has {len(x2)})")
     ext = np.concatenate([2 * x2[:1] - x2[pad:0:-1], x2, 2 * x2[-1:] - x2[-2:-pad - 2:-1]])
     zi = _steady_state(sos)
+    if x2.shape[1] >= COLUMNS_AT_ONCE:  # the same numbers, channel for channel
+        fwd = _cascade_columns(sos, ext, zi[:, :, None] * ext[0])
+        back = _cascade_columns(sos, fwd[::-1], zi[:, :, None] * fwd[-1])
+        return back[::-1][pad:-pad]
     out = np.empty_like(x2)
     for c in range(x2.shape[1]):
         col = ext[:, c]

@@ -62,6 +62,11 @@ class McapSink:
         """A message of this process's own, encoded here (publish time = log time)."""
         self.write(key, encode(msg), log_ns, log_ns, msg.seq)
 
+    def write_batch(self, batch, seqs: list[int], log_ns: int) -> None:
+        """Every message of a ``wire.outputs.OutBatch``, numbered ``seqs``, as its own."""
+        for key, msg in zip(batch.keys, batch.messages(seqs), strict=True):
+            self.write(key, encode(msg), log_ns, log_ns, msg.seq)
+
     def metadata(self, name: str, data: dict[str, str]) -> None:
         self.w.add_metadata(name, data)
 

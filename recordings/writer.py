@@ -2,8 +2,8 @@
 second core while the caller computes.
 
 ``WriterProcess`` has ``McapSink``'s writing methods (``write``, ``metadata``, ``attach``,
-``close``, and ``write_message`` for a message of the caller's own, which the writer
-encodes). The caller's side only appends each message to a list (its payload, or the
+``close``, ``write_message`` for a message of the caller's own and ``write_batch`` for a
+batch of them, which the writer builds and encodes). The caller's side only appends each message to a list (its payload, or the
 message's fields) and hands the list, pickled, to the writer every ``BATCH_MESSAGES``
 messages over a pipe (the stdin of a fresh interpreter); the writer writes every message
 to the MCAP file (``recordings.mcapio.McapSink``) and feeds its decoded payload, in
@@ -15,6 +15,7 @@ why; what it wrote before stays a readable (recoverable) file.
 
 from __future__ import annotations
 
+import math
 import pickle
 import signal
 import struct
@@ -39,22 +40,35 @@ class WriterProcess:
             self._proc = subprocess.Popen([sys.executable, "-m", "recordings.writer"],
                                           stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                           stderr=subprocess.PIPE)
+        _widen_pipe(self._proc.stdin)
         # what is written, in call order: (key, payload, log ns, publish ns, seq) as sent,
-        # or (key, a message's fields, log ns) of the caller's own, encoded by the writer
+        # (key, a message's fields, log ns) of the caller's own, encoded by the writer, or
+        # (_BATCH_RECORD, an OutBatch, its seqs, log ns): messages of the caller's own
         self._pending: list[tuple] = []
+        self._held = 0  # messages in _pending
         self._closed = False
         self._frame(_CALL, pickle.dumps((str(path), library, summarizer)))
 
     def write(self, key: str, data: bytes, recv_ns: int, sent_ns: int, seq: int) -> None:
         self._pending.append((key, data, recv_ns, sent_ns or recv_ns, seq))
-        if len(self._pending) >= BATCH_MESSAGES:
+        self._held += 1
+        if self._held >= BATCH_MESSAGES:
             self._send()
 
     def write_message(self, key: str, msg: Message, log_ns: int) -> None:
         """A message of the caller's own, encoded by the writer (``wire.protocol.encode``,
         publish time = log time): the caller only appends it to a list."""
         self._pending.append((key, tuple(msg), log_ns))
-        if len(self._pending) >= BATCH_MESSAGES:
+        self._held += 1
+        if self._held >= BATCH_MESSAGES:
+            self._send()
+
+    def write_batch(self, batch, seqs: list[int], log_ns: int) -> None:
+        """Every message of a ``wire.outputs.OutBatch`` (numbered ``seqs``), as
+        ``write_message`` of each, built and encoded by the writer."""
+        self._pending.append((_BATCH_RECORD, batch, seqs, log_ns))
+        self._held += len(seqs)
+        if self._held >= BATCH_MESSAGES:
             self._send()
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
@@ -70,7 +84,7 @@ class WriterProcess:
         """What is pending as one pickled batch."""
         if self._pending:
             self._frame(_BATCH, pickle.dumps(self._pending, protocol=pickle.HIGHEST_PROTOCOL))
-            self._pending = []
+            self._pending, self._held = [], 0
 
     def _frame(self, kind: int, data: bytes) -> None:
         """One length-prefixed frame to the writer (kind _END: the end)."""
@@ -107,7 +121,23 @@ class WriterProcess:
 
 
 _BATCH, _CALL, _END = 1, 2, 0  # frame kinds
+_BATCH_RECORD = "batch"  # first field of a pending OutBatch
 _FRAME_HEAD = struct.Struct("<BQ")  # kind, bytes
+
+
+PIPE_BYTES = 1 << 20  # the pipe to the writer holds a batch or more (Linux's default limit)
+
+
+def _widen_pipe(stream) -> None:
+    """Let the pipe hold whole batches (a frame of 2 048 messages is about 100 kB; the
+    default 64 kB made every hand-over wait for the writer to read): Linux's F_SETPIPE_SZ,
+    where the system allows it."""
+    try:
+        import fcntl
+
+        fcntl.fcntl(stream.fileno(), getattr(fcntl, "F_SETPIPE_SZ", 1031), PIPE_BYTES)
+    except (ImportError, OSError):
+        pass  # another system, or a lower limit: the default pipe still works
 
 
 def _read_frame(stream) -> tuple[int, bytes]:
@@ -125,7 +155,7 @@ def serve() -> None:
     """The writer: unframe each batch into the MCAP file and the summarizer until the end,
     finish the file, print the fed summarizer (pickled) on stdout."""
     from recordings.mcapio import McapSink
-    from wire.protocol import decode_or_none, encode
+    from wire.protocol import columns_pass, decode_or_none, encode
 
     die_with_supervisor()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C is the caller's: it closes us
@@ -138,6 +168,17 @@ def serve() -> None:
             kind, data = frame
             if kind == _BATCH:
                 for record in pickle.loads(data):
+                    if len(record) == 4:  # the caller's own messages, a batch of them
+                        _, batch, seqs, log_ns = record
+                        # messages that pass decode's checks are what decode would return
+                        valid = add is not None and 0.0 <= batch.t < math.inf and batch.ttl > 0 and (
+                            columns_pass(batch.kind, batch.fields, batch.columns))
+                        for key, msg in zip(batch.keys, batch.messages(seqs), strict=True):
+                            payload = encode(msg)
+                            sink.write(key, payload, log_ns, log_ns, msg.seq)
+                            if add is not None:
+                                add(key, msg if valid else decode_or_none(payload))
+                        continue
                     if len(record) == 3:  # the caller's own message: encoded here
                         key, fields, log_ns = record
                         payload = encode(Message(*fields))

@@ -155,5 +155,15 @@ def test_numpy_bandpass_equals_scipy_butterworth_filtfilt():
         y, y_ref = ours(sos, x), sosfiltfilt(ref, x, axis=0)
         assert np.max(np.abs(y - y_ref)) < 1e-10 * np.max(np.abs(y_ref))
         assert np.max(np.abs(y_ref)) > 0.1  # the band really passes something
+    # many channels go through the cascade at once: the same numbers, channel for channel
+    from recordings import bandpass
+
+    many = np.cumsum(rng.normal(size=(600, bandpass.COLUMNS_AT_ONCE + 3)), axis=0)
+    sos = butter_bandpass_sos(4, 0.05, 0.4)
+    together = ours(sos, many)
+    for c in (0, 7, many.shape[1] - 1):
+        assert np.array_equal(together[:, c], ours(sos, many[:, c]))
+    assert np.max(np.abs(together - sosfiltfilt(sos, many, axis=0))) < 1e-10 * np.max(
+        np.abs(together))
     with pytest.raises(ValueError, match="band edges"):
         butter_bandpass_sos(4, 0.5, 0.2)

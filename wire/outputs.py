@@ -23,6 +23,33 @@ class Out(NamedTuple):
     val: dict[str, float]
 
 
+class OutBatch(NamedTuple):
+    """Messages of one kind and tick from many senders at once, before numbering: what
+    ``eagc simulate``'s in-process loop passes for every unit's meas or u (agents.bank),
+    column by column; each is the message ``outs()`` lists, one per key."""
+
+    kind: str
+    senders: tuple[str, ...]  # process name of each message ('plant', 'gen/G1', ...)
+    keys: tuple[str, ...]
+    tick: int
+    t: float
+    ttl: float
+    fields: tuple[str, ...]  # the kind's value names
+    columns: tuple[list[float], ...]  # per field, one Python float per key
+
+    def outs(self) -> list[Out]:
+        """The batch as one Out per key, in key order."""
+        k, t, ttl, kind, fields = self.tick, self.t, self.ttl, self.kind, self.fields
+        return [Out(key, kind, k, t, ttl, dict(zip(fields, row, strict=True)))
+                for key, *row in zip(self.keys, *self.columns, strict=True)]
+
+    def messages(self, seqs: list[int]) -> list[Message]:
+        """Its messages with their sequence numbers (``Numberer.take`` of each sender)."""
+        k, t, ttl, kind, fields = self.tick, self.t, self.ttl, self.kind, self.fields
+        return [Message(kind, sender, seq, k, t, ttl, dict(zip(fields, row, strict=True)))
+                for sender, seq, *row in zip(self.senders, seqs, *self.columns, strict=True)]
+
+
 class Numberer:
     """Sequence numbers per key (first, first + 1, ...) and the count of data messages.
 
@@ -41,6 +68,14 @@ class Numberer:
         if out.kind != "eos":
             self.sent += 1
         return Message(out.kind, self.sender, seq, out.tick, out.t, out.ttl, out.val)
+
+    def take(self, key: str) -> int:
+        """The sequence number of the next data message on ``key`` (``message`` without
+        building it: a batch's messages are built where they are written)."""
+        seq = self.seq.get(key, self.first)
+        self.seq[key] = seq + 1
+        self.sent += 1
+        return seq
 
     def end_of_stream(self, key: str, rejected: dict[str, int] | None = None) -> Message:
         """The eos message: total and per-key counts of the data messages published (keys

@@ -385,6 +385,18 @@ _REAL = (float, int)
 _VALUE_CHECKS = {kind: _value_checks(spec.fields) for kind, spec in KINDS.items()}
 
 
+def columns_pass(kind: str, fields: tuple[str, ...], columns) -> bool:
+    """Whether every value of a batch of ``kind`` messages (``fields``, a column of values
+    per field) passes ``decode``'s value checks: a float, finite, within BOUNDS. A process
+    checks so the messages it built itself (wire.outputs.OutBatch) without decoding each."""
+    if fields != tuple(KINDS[kind].fields):
+        return False
+    for (_, lo, hi), column in zip(_VALUE_CHECKS[kind], columns, strict=True):
+        if not all(type(x) is float and lo <= x <= hi and math.isfinite(x) for x in column):
+            return False
+    return True
+
+
 def decode_or_none(data: bytes | Message | None) -> Message | None:
     """The message of a payload, or None if it is not a valid one (a Message passes as is)."""
     if data is None or isinstance(data, Message):

@@ -1,0 +1,75 @@
+"""Every generator agent of a run as one object: ``GenLogic``'s tick over arrays of units.
+
+``eagc simulate``'s in-process loop (eagc.inprocess) runs one bank instead of a GenLogic per
+unit when no unit's agent differs in its life or inbox from the others: no fault of a
+generator agent or of the plant, no impairment rule. It is the same law
+(agents.component.supervised_step, elementwise) on the same inputs, and it sends the same
+messages: every unit's u every tick and its z_c at the area's ticks, each numbered by its
+own agent, so the recording is the one of a GenLogic per unit (tests/test_bank.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agents.component import ComponentParams, initial_component_state, supervised_step
+from agents.params import CONTROL_MODES, Periods
+from topology.case import Case
+from wire.outputs import OutBatch
+from wire.protocol import KINDS, Keys, Message
+
+U_FIELDS = tuple(KINDS["u"].fields)
+ZC_FIELDS = tuple(KINDS["zc"].fields)
+
+
+class GeneratorBank:
+    """The generator agents of every unit of ``case`` (one row per unit, in case order)."""
+
+    def __init__(self, case: Case, component: ComponentParams, periods: Periods, control: str,
+                 keys: Keys):
+        gens = [str(g) for g in case.gens.ids]
+        n = len(gens)
+        if np.shape(component.p_ref) != (n,):
+            raise ValueError(f"a bank needs every unit's constants ({n}), "
+                             f"not {np.shape(component.p_ref)}")
+        self.prm, self.per, self.control = component, periods, control
+        self.local = CONTROL_MODES[control].local  # runs the component law (eq. 10)
+        self.names = tuple(f"gen/{g}" for g in gens)  # each unit's agent (its sender name)
+        areas = [str(case.areas.ids[a]) for a in case.gens.area]
+        self.cmd_keys = tuple(keys.cmd(a, g) for a, g in zip(areas, gens, strict=True))
+        self.u_keys = tuple(keys.u(g) for g in gens)
+        self.zc_keys = tuple(keys.zc(g) for g in gens)
+        self.state = initial_component_state(n)
+        self.v_up = np.zeros(n)  # upper-layer command in force, pu
+        self.u = np.zeros(n)  # the last u of every unit, pu speed
+        # each unit's last command from its area: v_up, time stamp and time to live, s
+        # (none yet: a time to live of -inf is never within)
+        self.cmd_v_up, self.cmd_t = np.zeros(n), np.zeros(n)
+        self.cmd_ttl = np.full(n, -np.inf)
+        self._u_ttl, self._zc_ttl = periods.ttl(1), periods.ttl(periods.area)  # s
+        self._decay = periods.decay(1)
+
+    def take_commands(self, cmds: list[Message | None]) -> None:
+        """The area commands that arrived for this tick (None: none for that unit)."""
+        for i, msg in enumerate(cmds):
+            if msg is not None:
+                self.cmd_v_up[i] = msg.val["v_up"]
+                self.cmd_t[i], self.cmd_ttl[i] = msg.t, msg.ttl
+
+    def step(self, k: int, p_e: np.ndarray) -> list[OutBatch]:
+        """Tick k with every unit's measured P_e (pu): u of every unit, and z_c at the
+        area's ticks (GenLogic.step for each unit)."""
+        now = k * self.per.tick
+        # within its time to live: wire.protocol.stale's test, unit by unit
+        supervised = ~(now - self.cmd_t > self.cmd_ttl + 1e-9)
+        self.state, self.v_up, u = supervised_step(
+            self.prm, self.state, p_e, self.v_up, self.cmd_v_up, supervised, self._decay,
+            local_control=self.local, first_tick=k == 0)
+        self.u = u
+        out = [OutBatch("u", self.names, self.u_keys, k, now, self._u_ttl, U_FIELDS,
+                        (u.tolist(),))]
+        if self.per.is_area_tick(k):  # the area reads z_c at its own period only
+            st = self.state
+            out.append(OutBatch("zc", self.names, self.zc_keys, k, now, self._zc_ttl, ZC_FIELDS,
+                                tuple(getattr(st, name).tolist() for name in ZC_FIELDS)))
+        return out

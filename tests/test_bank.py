@@ -1,0 +1,94 @@
+"""One bank of every generator agent (agents.bank) in eagc simulate's in-process loop,
+against a GenLogic per unit: the same recording, byte for byte, channel by channel."""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from eagc.inprocess import record_in_process
+from recordings.mcapio import iter_messages
+from recordings.report import RunSummarizer
+from topology import load_case
+from wire.outputs import Numberer, OutBatch
+from wire.protocol import BOUNDS, KINDS, Message, columns_pass, decode_or_none, encode
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "topology" / "scenarios"
+
+
+def _channels(path: Path) -> dict[str, list[bytes]]:
+    out: dict[str, list[bytes]] = defaultdict(list)
+    for key, payload, *_ in iter_messages(path):
+        out[key].append(payload)
+    return out
+
+
+@pytest.mark.parametrize("case_name,control,duration,scenario", [
+    ("five_bus", "eagc", 30.0, "five_bus_area_coordinator_faults.toml"),  # stale commands
+    ("ieee39", "agc", 10.0, None),
+    ("kundur_two_area", "eagc_system", 10.0, None),
+])
+def test_a_bank_records_what_a_logic_per_unit_records(tmp_path, case_name, control, duration,
+                                                      scenario):
+    scen = str(SCENARIOS / scenario) if scenario else None
+    files, summaries = {}, {}
+    for bank in (True, False):
+        case = load_case(case_name, scen)
+        summarizer = RunSummarizer(case, control, duration) if bank else None
+        path = tmp_path / f"bank_{bank}.mcap"  # the writer process with the bank, else McapSink
+        record_in_process(case, control, path, duration=duration, scenario=scen,
+                          summarizer=summarizer, generator_bank=bank)
+        files[bank] = _channels(path)
+        summaries[bank] = summarizer
+    with_bank, per_unit = files[True], files[False]
+    assert set(with_bank) == set(per_unit)
+    for key in per_unit:
+        assert with_bank[key] == per_unit[key], key  # same payloads in the same order
+    n_gen = len(load_case(case_name).gens.ids)
+    u_channels = [k for k in per_unit if k.endswith("/u")]
+    assert len(u_channels) == n_gen and all(len(per_unit[k]) > 100 for k in u_channels)
+    # and the summary fed by the writer process equals the file's (eagc report's)
+    from recordings.report import load_run, run_summary
+
+    fed = summaries[True].summary()
+    assert fed == run_summary(load_run(tmp_path / "bank_True.mcap"))
+    if scenario:  # area 1 was gone from 15 s: its units ran on without its commands
+        last = {k: decode_or_none(v[-1]).t for k, v in per_unit.items() if "/cmd/" in k}
+        assert max(t for k, t in last.items() if "/area/1/cmd/" in k) < 15.0
+        assert min(t for k, t in last.items() if "/area/2/cmd/" in k) > duration - 1.0
+
+
+def test_columns_pass_exactly_where_decode_accepts():
+    rng = np.random.default_rng(5)
+    for kind in ("meas", "u", "zc"):
+        fields = tuple(KINDS[kind].fields)
+        for _ in range(300):
+            row = []
+            for f in fields:
+                lo, hi = BOUNDS[f]
+                pick = rng.integers(6)
+                row.append([float(rng.uniform(lo, hi)), lo, hi, math.nextafter(hi, math.inf),
+                            math.nan, math.inf][pick])
+            msg = Message(kind, "x", 3, 4, 0.08, 0.2, dict(zip(fields, row, strict=True)))
+            accepted = decode_or_none(encode(msg)) is not None
+            assert columns_pass(kind, fields, tuple([x] for x in row)) == accepted, row
+    good = ([1.0], [0.5], [0.0], [0.1])
+    assert columns_pass("meas", tuple(KINDS["meas"].fields), good)
+    assert not columns_pass("meas", ("omega", "p_e", "p_m"), good[:3])  # not its fields
+    assert not columns_pass("u", ("u",), ([1],))  # an int is not what decode returns
+
+
+def test_a_batch_is_its_messages_numbered_by_each_sender():
+    batch = OutBatch("u", ("gen/a", "gen/b"), ("k/a", "k/b"), 7, 0.14, 0.2, ("u",),
+                     ([0.1, -0.2],))
+    outs = batch.outs()
+    assert [(o.key, o.val) for o in outs] == [("k/a", {"u": 0.1}), ("k/b", {"u": -0.2})]
+    a, b = Numberer("gen/a", first=5), Numberer("gen/b")
+    seqs = [a.take("k/a"), b.take("k/b")]
+    assert seqs == [5, 0] and a.sent == b.sent == 1
+    assert batch.messages(seqs) == [Numberer("gen/a", 5).message(outs[0]),
+                                    Numberer("gen/b").message(outs[1])]
