@@ -113,10 +113,13 @@ Jac = Callable[[float, np.ndarray], sp.spmatrix]
 
 
 class PairSolver(Protocol):
-    """Factors both Radau stage matrices of a DAE M x' = f(x) at once."""
+    """Factors both Radau stage matrices of a DAE M x' = f(x) at once (``pair``), or the one
+    matrix shift M - J of a one-stage method (``single``, BDF2)."""
 
     def pair(self, J: sp.spmatrix, mass: np.ndarray, real_shift: float, complex_shift: complex
              ) -> tuple[Callable, Callable]: ...
+
+    def single(self, J: sp.spmatrix, mass: np.ndarray, shift: float) -> Callable: ...
 
 
 class RadauStepper:
@@ -165,28 +168,28 @@ class RadauStepper:
         self._eta = 1.0
 
     def _factor(self, t: float, x: np.ndarray, h: float) -> None:
-        J = self.jac(t, x)
-        if self.dense:
-            Jd = J.toarray() if sp.issparse(J) else np.asarray(J)
-            eye = np.eye(self.n) if self.mass is None else np.diag(self.mass[:, 0])
-            real = np.linalg.inv(RADAU_GAMMA / h * eye - Jd)
-            cplx = np.linalg.inv(RADAU_MU / h * eye - Jd)
-            self._solvers = (real.__matmul__, cplx.__matmul__)
-        else:
-            eye = (sp.identity(self.n, format="csc") if self.mass is None
-                   else sp.diags(self.mass[:, 0], format="csc"))
-            J = sp.csc_matrix(J)
-            if self.sparse_solver is not None:
-                self._solvers = self.sparse_solver.pair(J, self.mass[:, 0], RADAU_GAMMA / h,
-                                                        RADAU_MU / h)
-            else:
-                self._solvers = (sparse_lu(RADAU_GAMMA / h * eye - J).solve,
-                                 sparse_lu((RADAU_MU / h * eye - J).astype(complex)).solve)
+        self._solvers = self._solvers_for(self.jac(t, x), h)
         if self._h is not None and abs(self._h - h) > 1e-9 * h:
             self._z_prev = None
         self._h = h
         self._stale, self._factor_age, self._fewest, self._extra = False, 0, 0, 0
         self.stats["factorisations"] += 1
+
+    def _solvers_for(self, J, h: float) -> tuple:
+        """The solves of the real and the complex stage matrix, gamma/h M - J and mu/h M - J."""
+        if self.dense:
+            Jd = J.toarray() if sp.issparse(J) else np.asarray(J)
+            eye = np.eye(self.n) if self.mass is None else np.diag(self.mass[:, 0])
+            real = np.linalg.inv(RADAU_GAMMA / h * eye - Jd)
+            cplx = np.linalg.inv(RADAU_MU / h * eye - Jd)
+            return real.__matmul__, cplx.__matmul__
+        eye = (sp.identity(self.n, format="csc") if self.mass is None
+               else sp.diags(self.mass[:, 0], format="csc"))
+        J = sp.csc_matrix(J)
+        if self.sparse_solver is not None:
+            return self.sparse_solver.pair(J, self.mass[:, 0], RADAU_GAMMA / h, RADAU_MU / h)
+        return (sparse_lu(RADAU_GAMMA / h * eye - J).solve,
+                sparse_lu((RADAU_MU / h * eye - J).astype(complex)).solve)
 
     def step(self, t: float, x: np.ndarray, h: float) -> np.ndarray:
         """One step of size h from (t, x); returns x(t + h).
@@ -287,3 +290,106 @@ class RadauStepper:
                 return x + Z[:, 2]
             prev = err
         raise ConvergenceError("Newton iteration of the Radau stages did not converge")
+
+
+class Bdf2Stepper(RadauStepper):
+    """Advance M x' = f(x) by fixed steps of the two-step backward differentiation formula
+
+        M (x1 - 4/3 x0 + 1/3 x_-1) = 2/3 h f(x1)   (BDF2: order 2, L-stable),
+
+    its first step, and the first after an event or a new h, from x_-1 = x0 - h x0' (an Euler
+    step back). The algebraic rows (zero mass) hold at each step's end, 0 = f(x1).
+    Simplified Newton with the one real matrix 3/(2h) M - J, and RadauStepper's rules
+    for refreshing its factors, retrying and halving a failed step. One factorisation and
+    one solve an iteration against Radau's real and complex pair: the choice for a
+    quasi-static network on a large grid (``[control] phasor_integrator``). L-stable, like
+    Radau, it damps what is too fast for the step (an exciter loop's tens of Hz) instead of
+    ringing with it, which the trapezoidal rule does.
+    """
+
+    def _solvers_for(self, J, h: float) -> tuple:
+        shift = 1.5 / h
+        if self.dense:
+            Jd = J.toarray() if sp.issparse(J) else np.asarray(J)
+            eye = np.eye(self.n) if self.mass is None else np.diag(self.mass[:, 0])
+            return (np.linalg.inv(shift * eye - Jd).__matmul__,)
+        J = sp.csc_matrix(J)
+        if self.sparse_solver is not None:
+            return (self.sparse_solver.single(J, self.mass[:, 0], shift),)
+        eye = (sp.identity(self.n, format="csc") if self.mass is None
+               else sp.diags(self.mass[:, 0], format="csc"))
+        return (sparse_lu(shift * eye - J).solve,)
+
+    def end_derivative(self) -> np.ndarray | None:
+        """f(x(t + h)) of the last step (its last Newton evaluation, to the tolerance)."""
+        return None if self._z_prev is None else self._f_end
+
+    def _solve(self, t: float, x: np.ndarray, h: float) -> np.ndarray:
+        mass = None if self.mass is None else self.mass[:, 0]
+        t1 = np.array([t + RADAU_C_INSIDE[2] * h])  # the step's end, just inside it
+        before = self._z_prev  # x at the start of the last step (same h), or None
+        if before is None or before.shape != x.shape:
+            # no last step: start from x - h x'(t) on the differential rows (an Euler step
+            # back; the algebraic rows have no history), the same matrix for every step
+            t0 = np.array([t + (1.0 - RADAU_C_INSIDE[2]) * h])  # the start, just inside
+            slope = self.rhs(t, x[:, None], t0)[:, 0]
+            self.stats["rhs_calls"] += 1
+            if mass is not None:
+                slope = np.divide(slope, mass, out=np.zeros_like(x), where=mass != 0.0)
+            before = x - h * slope
+        # BDF2: M x1 - (4/3 M x0 - 1/3 M x_-1) = 2/3 h f(x1)
+        history = (4.0 * x - before) / 3.0
+        if mass is not None:
+            history = mass * history
+        x1 = 2.0 * x - before  # predictor: the last step, extrapolated
+        inv_scale = 1.0 / (self.tol * (1.0 + np.abs(x)))
+        scale = 1.5 / h  # the residual over 2/3 h: its Newton matrix is 3/(2h) M - J
+        try:
+            return self._newton(t, x, h, x1, history, scale, inv_scale, t1)
+        except _StalledError as exc:
+            if self._factor_age > 0:  # RadauStepper.step refreshes them at x0 first
+                raise ConvergenceError(str(exc)) from None
+            reached = exc.x1
+        # stalled with factors made at this step's start: a limiter's kink was crossed on
+        # the way (the Jacobian of x0's side of it); factors made where Newton got to
+        # are on the step's side of it
+        self._factor(t1[0], reached, h)
+        self._eta = 1.0
+        return self._newton(t, x, h, reached, history, scale, inv_scale, t1)
+
+    def _newton(self, t, x, h, x1, history, scale, inv_scale, t1) -> np.ndarray:
+        (solve,) = self._solvers
+        mass = None if self.mass is None else self.mass[:, 0]
+        prev = np.inf
+        eta = self._eta
+        for it in range(self.max_iter):
+            f1 = self.rhs(t, x1[:, None], t1)[:, 0]
+            self.stats["rhs_calls"] += 1
+            lhs = x1 if mass is None else mass * x1
+            dx = solve(scale * (history - lhs) + f1)
+            x1 = x1 + dx
+            self.stats["newton_iterations"] += 1
+            err = float(np.max(np.abs(dx) * inv_scale))
+            if it > 0:
+                rate = err / prev
+                if rate >= 0.9:
+                    break
+                eta = rate / (1.0 - rate)
+                if eta * err * rate ** (self.max_iter - 1 - it) > 1.0:
+                    break
+            if eta * err <= 1.0:
+                self.stats["steps"] += 1
+                self._count_iterations(it + 1)
+                self._z_prev, self._z_h, self._f_end = x.copy(), h, f1
+                self._eta = max(eta, 1e-2) ** 0.8
+                return x1
+            prev = err
+        raise _StalledError(x1)
+
+
+class _StalledError(ConvergenceError):
+    """A BDF2 Newton iteration that stopped short, with where it got to."""
+
+    def __init__(self, x1: np.ndarray):
+        super().__init__("Newton iteration of the BDF2 step did not converge")
+        self.x1 = x1

@@ -170,17 +170,26 @@ class BranchEliminatedSolver:
         stage matrices) with the branches eliminated once: M is zero on the branch rows, so
         the shift enters only the reduced system's diagonal and B^-1, K_rb and B^-1 K_br
         are the same real matrices for both."""
-        import scipy.sparse as sp
-
-        if np.any(mass[self.b] != 0.0):
-            raise ValueError("branch rows must be algebraic (zero mass) to be eliminated")
-        Binv, Krb, BK, red = self._eliminate(-sp.csr_matrix(J, dtype=float))
-        m_r = sp.diags(mass[self.r], format="csr")
+        (Binv, Krb, BK, red), m_r = self._eliminated(J, mass)
         # the complex solve's matrices complex too: a real matrix times a complex vector is
         # up-cast on every product
         return (self._solver(Binv, Krb, BK, red, real_shift * m_r),
                 self._solver(*(M.astype(complex) for M in (Binv, Krb, BK, red)),
                              complex_shift * m_r))
+
+    def single(self, J, mass: np.ndarray, shift: float):
+        """The solve of (shift M - J) y = r (BDF2's Newton matrix, plant_sim.integrate)."""
+        (Binv, Krb, BK, red), m_r = self._eliminated(J, mass)
+        return self._solver(Binv, Krb, BK, red, shift * m_r)
+
+    def _eliminated(self, J, mass: np.ndarray):
+        """The elimination of -J's branches, and the reduced system's mass (sparse)."""
+        import scipy.sparse as sp
+
+        if np.any(mass[self.b] != 0.0):
+            raise ValueError("branch rows must be algebraic (zero mass) to be eliminated")
+        return (self._eliminate(-sp.csr_matrix(J, dtype=float)),
+                sp.diags(mass[self.r], format="csr"))
 
     def _eliminate(self, K):
         """(B^-1, K_rb, B^-1 K_br, K_rr - K_rb B^-1 K_br) of K (CSR)."""

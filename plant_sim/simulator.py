@@ -12,7 +12,7 @@ import bisect
 import numpy as np
 
 from plant_sim.disturbances import Disturbances, build_disturbances
-from plant_sim.integrate import RadauStepper
+from plant_sim.integrate import Bdf2Stepper, RadauStepper
 from plant_sim.model import Plant, build_plant, jacobian, rhs, with_line_status
 from plant_sim.operating_limits import say_moved_limits
 from plant_sim.phasor import BranchEliminatedSolver, consistent_network, is_phasor, mass_diagonal
@@ -36,7 +36,8 @@ class PlantSimulator:
         self._pending_trips = list(self.dist.line_trips)
         self._break_list = self.dist.breakpoints().tolist()  # sorted
         mass = mass_diagonal(self.plant)  # phasor network: M singular (plant_sim.phasor)
-        self.stepper = RadauStepper(
+        bdf2 = is_phasor(case) and case.control.get("phasor_integrator") == "bdf2"
+        self.stepper = (Bdf2Stepper if bdf2 else RadauStepper)(
             self._rhs, self._jac, self.plant.n, dense=self.plant.dense, mass=mass,
             sparse_solver=None if mass is None else BranchEliminatedSolver(self.plant.lay))
         self._scales_at = b""  # stage times of the disturbance factors held in _scales

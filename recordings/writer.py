@@ -3,14 +3,15 @@ second core while the caller computes.
 
 ``WriterProcess`` has ``McapSink``'s writing methods (``write``, ``metadata``, ``attach``,
 ``close``, ``write_message`` for a message of the caller's own and ``write_batch`` for a
-batch of them, which the writer builds and encodes). The caller's side only appends each message to a list (its payload, or the
-message's fields) and hands the list, pickled, to the writer every ``BATCH_MESSAGES``
-messages over a pipe (the stdin of a fresh interpreter); the writer writes every message
-to the MCAP file (``recordings.mcapio.McapSink``) and feeds its decoded payload, in
-recorded order, to the ``RunSummarizer`` it was given, which comes back whole from
-``close``. The file and the summary are those ``McapSink`` and the summarizer would make in the caller's
-process. A writer that fails makes the caller's next call raise RecordingError naming
-why; what it wrote before stays a readable (recoverable) file.
+batch of them, which the writer builds and encodes). The caller's side only appends each
+message to a list (its payload, or the message's fields) and hands the list, pickled, to
+the writer every ``BATCH_MESSAGES`` messages over a pipe (the stdin of a fresh
+interpreter); the writer writes every message to the MCAP file
+(``recordings.mcapio.McapSink``) and feeds its decoded payload, in recorded order, to the
+``RunSummarizer`` it was given, which comes back whole from ``close``. The file and the
+summary are those ``McapSink`` and the summarizer would make in the caller's process. A
+writer that fails makes the caller's next call raise RecordingError naming why; what it
+wrote before stays a readable (recoverable) file.
 """
 
 from __future__ import annotations

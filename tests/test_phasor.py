@@ -271,3 +271,80 @@ def test_phasor_line_trip_resolves_the_network_at_once():
     assert not sim.plant.line_on[trip] and sim.x[sim.plant.lay.il_d.start + trip] == 0.0
     assert np.max(np.abs(sim.x[sim.plant.lay.v_d] - before[sim.plant.lay.v_d])) > 1e-3
     assert np.all(np.abs(sim.x[sim.plant.lay.omega] - 1) < 0.05)
+
+
+def _bdf2_errors(mass: np.ndarray | None) -> list[float]:
+    """Global errors at t = 5 s of BDF2 on x' = A x + (0, y), 0 = y - sin t (the algebraic
+    row only with ``mass``), at 50, 100 and 200 steps, against 1 600 steps."""
+    from plant_sim.integrate import Bdf2Stepper
+
+    A = np.array([[0.0, 1.0, 0.0], [-4.0, -0.2, 0.0], [0.0, 0.0, -1.0]])
+
+    def f(t, X, ts):
+        out = A @ X
+        if mass is None:
+            out[1] += np.sin(ts)
+            out[2] += np.cos(ts)  # y' = -y + cos t: the same y, differentiated
+        else:
+            out[1] += X[2]
+            out[2] = np.sin(ts) - X[2]  # 0 = sin t - y
+        return out
+
+    def jac(t, x):
+        Jm = A.copy()
+        if mass is not None:
+            Jm[1, 2] = 1.0
+        return Jm
+
+    ends = []
+    for n in (50, 100, 200, 1600):
+        st = Bdf2Stepper(f, jac, 3, dense=True, mass=mass)
+        x, h = np.array([1.0, 0.0, 0.0]), 5.0 / n
+        for k in range(n):
+            x = st.step(k * h, x, h)
+        ends.append(x[:2])
+    return [float(np.max(np.abs(e - ends[-1]))) for e in ends[:-1]]
+
+
+@pytest.mark.parametrize("mass", [None, np.array([1.0, 1.0, 0.0])])
+def test_bdf2_is_second_order_on_odes_and_on_an_index_one_dae(mass):
+    errs = _bdf2_errors(mass)
+    assert errs[0] > errs[1] > errs[2] > 0
+    assert errs[0] / errs[1] > 3.5 and errs[1] / errs[2] > 3.5  # 4 x per halving
+
+
+def test_bdf2_phasor_network_follows_radau_on_ieee39():
+    """ieee39, phasor network, every load +2 % at 1 s, 10 s, one step per 20 ms period: BDF2
+    (one factorisation a step) against Radau IIA. The system frequency (the generators'
+    mean speed) within 1.5 mHz all along (0.73 mHz measured) and its nadir within
+    0.1 mHz; every unit's speed within 3 mHz (BDF2 damps the local modes, 1.7 mHz)."""
+    from dataclasses import replace
+
+    from plant_sim.measure import generator_measurements
+
+    speeds = {}
+    for integrator in ("radau", "bdf2"):
+        case = _phasor("ieee39", {"duration_s": 10.0, "event": [
+            {"kind": "load_step", "t": 1.0, "loads": "all", "scale": 1.02}]})
+        case = replace(case, control={**case.control, "phasor_integrator": integrator})
+        sim = PlantSimulator(case)
+        u, rows = np.zeros(case.gens.n), []
+        for _ in range(500):
+            sim.advance(u, 0.02)
+            rows.append(generator_measurements(sim.plant, sim.x).omega)
+        speeds[integrator] = (np.array(rows) - 1.0) * case.f_base_hz * 1e3  # mHz
+        assert sim.stepper.stats["steps"] == 500  # none failed or halved
+    radau, bdf2 = speeds["radau"], speeds["bdf2"]
+    system_r, system_b = radau.mean(axis=1), bdf2.mean(axis=1)
+    assert system_r.min() < -50.0  # the load step moved it
+    assert np.max(np.abs(system_b - system_r)) < 1.5
+    assert abs(system_b.min() - system_r.min()) < 0.1
+    assert np.max(np.abs(bdf2 - radau)) < 3.0
+
+
+def test_bad_phasor_integrator_is_one_line():
+    case = load_case("five_bus")
+    raw = dict(case.raw)
+    raw["control"] = {**raw.get("control", {}), "phasor_integrator": "euler"}
+    with pytest.raises(TopologyError, match="'phasor_integrator' must be 'radau' or 'bdf2'"):
+        build_case(raw, case.source)

@@ -225,6 +225,11 @@ TABLES: dict[str, tuple[Field, ...]] = {
            "integrator steps per base period with the phasor network (no 190-1860 Hz network "
            "modes to follow: on ACTIVSg2000 one step per 20 ms gives the nadir and settled "
            "frequency of four to 1e-6 mHz; tests/test_scaling.py)"),
+        _f("phasor_integrator", str, "", "radau", "",
+           "integrator of the phasor network: 'radau' (3-stage Radau IIA, order 5, the "
+           "dynamic network's) or 'bdf2' (two-step BDF, order 2, L-stable, one real "
+           "factorisation a step: about 3 x faster on ACTIVSg2000; it damps local "
+           "electromechanical modes numerically; docs/benchmarks.md)"),
         _f("network", str, "", "dynamic", "",
            "network model: 'dynamic' (RL line, load and generator-branch currents and bus "
            "voltages as states, eqs. 2-3) or 'phasor' (quasi-static: the same elements as "
