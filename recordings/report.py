@@ -117,6 +117,20 @@ class MessageAccounting:
         self.undecodable = 0
         self._rel: dict[str, str] = {}
 
+    def add_numbers(self, keys: tuple[str, ...], senders: tuple[str, ...],
+                    seqs: list[int]) -> None:
+        """``add`` of data messages (not eos) known by key, sender and sequence number."""
+        rels, sender_of, all_seqs = self._rel, self.sender_of, self.seqs
+        for key, sender, seq in zip(keys, senders, seqs, strict=True):
+            rel = rels.get(key)
+            if rel is None:
+                rel = rels[key] = relative_key(key)
+            sender_of[rel] = sender
+            numbers = all_seqs.get(rel)
+            if numbers is None:
+                numbers = all_seqs[rel] = array("q")
+            numbers.append(seq)
+
     def add(self, key: str, msg: Message | None) -> None:
         if msg is None:
             self.undecodable += 1
@@ -188,6 +202,13 @@ class RunSummarizer:
     def add(self, key: str, msg: Message | None) -> None:
         self.traj.add(key, msg)
         self.accounting.add(key, msg)
+
+    def add_columns(self, kind: str, keys: tuple[str, ...], senders: tuple[str, ...],
+                    seqs: list[int], tick: int, fields: tuple[str, ...], columns) -> None:
+        """``add`` of each message of a batch that passed decode's checks (one kind and
+        tick; wire.outputs.OutBatch), without building the messages."""
+        self.traj.add_columns(kind, keys, tick, fields, columns)
+        self.accounting.add_numbers(keys, senders, seqs)
 
     def take(self, other: RunSummarizer) -> None:
         """Hold what ``other`` was fed (a copy of this one fed in another process)."""

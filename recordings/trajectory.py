@@ -73,6 +73,26 @@ class TrajectoryBuilder:
             values.extend([val[f] for f in take])
         ticks.append(msg.tick)
 
+    def add_columns(self, kind: str, keys: tuple[str, ...], tick: int,
+                    fields: tuple[str, ...], columns) -> None:
+        """``add`` of each message of a batch of valid ``kind`` messages (one per key, all of
+        tick ``tick``; ``columns``: per field, a value per key), without building them."""
+        take = _TAKE.get(kind)
+        if take is None:  # a kind the arrays take nothing of
+            return
+        picked = [columns[fields.index(f)] for f in take]
+        rows, parts_of = self._rows, self._parts
+        for i, key in enumerate(keys):
+            if key not in parts_of:
+                parts_of[key] = self._parts_of(key)
+            if parts_of[key][3] is None:
+                continue
+            row = rows.get(key)
+            if row is None:
+                row = rows[key] = (array("q"), array("d"))
+            row[0].append(tick)
+            row[1].extend([col[i] for col in picked])
+
     def _parts_of(self, key: str) -> tuple[str, str, str, tuple[str, ...] | None]:
         chunks = key.split("/")
         layer, ident, kind = (chunks[2], chunks[3], chunks[4]) if len(chunks) > 4 else ("", "", "")

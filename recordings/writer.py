@@ -156,7 +156,7 @@ def serve() -> None:
     """The writer: unframe each batch into the MCAP file and the summarizer until the end,
     finish the file, print the fed summarizer (pickled) on stdout."""
     from recordings.mcapio import McapSink
-    from wire.protocol import columns_pass, decode_or_none, encode
+    from wire.protocol import columns_pass, decode_or_none, encode, encode_batch
 
     die_with_supervisor()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C is the caller's: it closes us
@@ -164,21 +164,30 @@ def serve() -> None:
     path, library, summarizer = pickle.loads(_read_frame(stdin)[1])
     sink = McapSink(Path(path), library=library)
     add = summarizer.add if summarizer is not None else None
+    add_columns = getattr(summarizer, "add_columns", None)  # a batch at once, if it can
     try:
         while (frame := _read_frame(stdin))[0] != _END:
             kind, data = frame
             if kind == _BATCH:
                 for record in pickle.loads(data):
                     if len(record) == 4:  # the caller's own messages, a batch of them
-                        _, batch, seqs, log_ns = record
+                        _, b, seqs, log_ns = record
+                        payloads = encode_batch(b.kind, b.senders, seqs, b.tick, b.t, b.ttl,
+                                                b.fields, b.columns)
+                        write = sink.write
+                        for key, payload, seq in zip(b.keys, payloads, seqs, strict=True):
+                            write(key, payload, log_ns, log_ns, seq)
+                        if add is None:
+                            continue
                         # messages that pass decode's checks are what decode would return
-                        valid = add is not None and 0.0 <= batch.t < math.inf and batch.ttl > 0 and (
-                            columns_pass(batch.kind, batch.fields, batch.columns))
-                        for key, msg in zip(batch.keys, batch.messages(seqs), strict=True):
-                            payload = encode(msg)
-                            sink.write(key, payload, log_ns, log_ns, msg.seq)
-                            if add is not None:
-                                add(key, msg if valid else decode_or_none(payload))
+                        if add_columns is not None and 0.0 <= b.t < math.inf and b.ttl > 0 \
+                                and min(seqs, default=0) >= 0 \
+                                and columns_pass(b.kind, b.fields, b.columns):
+                            add_columns(b.kind, b.keys, b.senders, seqs, b.tick, b.fields,
+                                        b.columns)
+                        else:
+                            for key, payload in zip(b.keys, payloads, strict=True):
+                                add(key, decode_or_none(payload))
                         continue
                     if len(record) == 3:  # the caller's own message: encoded here
                         key, fields, log_ns = record

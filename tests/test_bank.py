@@ -15,7 +15,16 @@ from recordings.mcapio import iter_messages
 from recordings.report import RunSummarizer
 from topology import load_case
 from wire.outputs import Numberer, OutBatch
-from wire.protocol import BOUNDS, KINDS, Message, columns_pass, decode_or_none, encode
+from wire.protocol import (
+    BOUNDS,
+    KINDS,
+    Keys,
+    Message,
+    columns_pass,
+    decode_or_none,
+    encode,
+    grid_area_names,
+)
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "topology" / "scenarios"
 
@@ -92,3 +101,54 @@ def test_a_batch_is_its_messages_numbered_by_each_sender():
     assert seqs == [5, 0] and a.sent == b.sent == 1
     assert batch.messages(seqs) == [Numberer("gen/a", 5).message(outs[0]),
                                     Numberer("gen/b").message(outs[1])]
+
+
+def test_encode_batch_is_encode_of_each_message():
+    from wire.protocol import encode_batch
+
+    rng = np.random.default_rng(11)
+    for kind in ("meas", "u", "zc", "cmd", "grid"):
+        fields = tuple(KINDS[kind].fields)
+        n = 40
+        senders = tuple(f"gen/G{i}" for i in range(n))
+        seqs = [int(x) for x in rng.choice([0, 5, 127, 128, 255, 256, 65535, 65536, 2**32], n)]
+        for tick in (0, 1, 300, 70000):
+            columns = tuple(rng.normal(size=n).tolist() for _ in fields)
+            got = encode_batch(kind, senders, seqs, tick, tick * 0.02, 0.2, fields, columns)
+            want = [encode(Message(kind, s, q, tick, tick * 0.02, 0.2,
+                                   dict(zip(fields, row, strict=True))))
+                    for s, q, *row in zip(senders, seqs, *columns, strict=True)]
+            assert got == want, (kind, tick)
+
+
+def test_a_batch_feeds_the_summary_as_its_messages_do():
+    """RunSummarizer.add_columns against add of each message: the same arrays and counts."""
+    case = load_case("five_bus")
+    one, batched = RunSummarizer(case, "eagc", 1.0), RunSummarizer(case, "eagc", 1.0)
+    rng = np.random.default_rng(2)
+    gens = [str(g) for g in case.gens.ids]
+    grid_key = Keys("r").grid()
+    grid_fields = ("load_p", "res_p", "energy_residual",
+                   *grid_area_names([str(a) for a in case.areas.ids]))
+    for k in range(60):
+        grid = Message("grid", "plant", k, k, k * 0.02, 0.2, dict.fromkeys(grid_fields, 0.5))
+        one.add(grid_key, grid)
+        batched.add(grid_key, grid)
+        for kind in ("meas", "u", "zc"):
+            fields = tuple(KINDS[kind].fields)
+            keys = tuple(getattr(Keys("r"), kind)(g) for g in gens)
+            senders = tuple("plant" if kind == "meas" else f"gen/{g}" for g in gens)
+            columns = tuple((1.0 + 1e-3 * rng.normal(size=len(gens))).tolist() for _ in fields)
+            batch = OutBatch(kind, senders, keys, k, k * 0.02, 0.2, fields, columns)
+            seqs = [k] * len(gens)
+            for key, msg in zip(keys, batch.messages(seqs), strict=True):
+                one.add(key, msg)
+            batched.add_columns(kind, keys, senders, seqs, k, fields, columns)
+    a, b = one.traj.arrays(), batched.traj.arrays()
+    assert a["omega"].shape == (60, len(gens)) and np.isfinite(a["omega"]).all()
+    assert set(a) == set(b)
+    for name in a:
+        assert np.array_equal(a[name], b[name], equal_nan=True), name
+    assert one.accounting.seqs == batched.accounting.seqs
+    assert one.accounting.sender_of == batched.accounting.sender_of
+    assert len(one.accounting.seqs) == 3 * len(gens) + 1  # and the grid

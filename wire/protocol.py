@@ -385,6 +385,37 @@ _REAL = (float, int)
 _VALUE_CHECKS = {kind: _value_checks(spec.fields) for kind, spec in KINDS.items()}
 
 
+def encode_batch(kind: str, senders: tuple[str, ...], seqs: list[int], tick: int, t: float,
+                 ttl: float, fields: tuple[str, ...], columns) -> list[bytes]:
+    """``encode`` of each message of a batch (wire.outputs.OutBatch: one kind and tick, a
+    sender, sequence number and row of ``columns`` each), byte for byte, with what the
+    messages share packed once. A kind whose values ``encode`` orders otherwise, or a
+    negative tick, takes ``encode`` itself for each."""
+    if tick < 0 or fields != _FIELD_ORDER[kind] or kind in _MEMBER_FIELD:
+        return [encode(Message(kind, s, q, tick, t, ttl, dict(zip(fields, row, strict=True))))
+                for s, q, *row in zip(senders, seqs, *columns, strict=True)]
+    val_head, names_cb = _value_heads(fields)
+    shared = b"".join([_TICK, _uint(int(tick)), _T, _FLOAT.pack(0xCB, float(t)), _TTL,
+                       _FLOAT.pack(0xCB, float(ttl)), val_head])
+    values = _values_struct(names_cb)
+    out = []
+    for sender, seq, *row in zip(senders, seqs, *columns, strict=True):
+        if seq < 0:
+            out.append(encode(Message(kind, sender, seq, tick, t, ttl,
+                                      dict(zip(fields, row, strict=True)))))
+            continue
+        named = [x for pair in zip(names_cb, map(float, row), strict=True) for x in pair]
+        out.append(b"".join([_envelope_head(kind, sender), _uint(seq), shared,
+                             values.pack(*named)]))
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def _values_struct(names_cb: tuple[bytes, ...]) -> struct.Struct:
+    """Each value's name (and 0xcb) then its float64, packed in one call."""
+    return struct.Struct(">" + "".join(f"{len(n)}sd" for n in names_cb))
+
+
 def columns_pass(kind: str, fields: tuple[str, ...], columns) -> bool:
     """Whether every value of a batch of ``kind`` messages (``fields``, a column of values
     per field) passes ``decode``'s value checks: a float, finite, within BOUNDS. A process
