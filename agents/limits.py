@@ -8,8 +8,6 @@ and its reference moves no faster than its generation-rate constraint.
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 
 PerGen = np.ndarray | float
@@ -65,18 +63,20 @@ def water_fill(total: float, weights: np.ndarray, lo: np.ndarray, hi: np.ndarray
     points = np.concatenate([[marks[0] - 1.0] if marks.size else [-1.0], marks,
                              [marks[-1] + 1.0] if marks.size else [1.0]])
 
-    def g(lam: float) -> float:
-        return float(np.sum(np.clip(w_a * lam, lo_a, hi_a)))
-
+    # g at every point at once (each row summed as np.sum sums one vector)
+    g_at = np.clip(w_a * points[:, None], lo_a, hi_a).sum(axis=1)
+    ga, gb = g_at[:-1], g_at[1:]
+    holds = (ga <= total) & (total <= gb)
+    holds[0] |= total < ga[0]
+    holds[-1] |= total > gb[-1]
     lam = 0.0
-    for a, b in itertools.pairwise(points):
-        ga, gb = g(a), g(b)
-        if ga <= total <= gb or (a == points[0] and total < ga) or (b == points[-1] and total > gb):
-            mid = 0.5 * (a + b)
-            free = (w_a * mid > lo_a) & (w_a * mid < hi_a)
-            slope = float(np.sum(w_a[free]))
-            lam = a + (total - ga) / slope if slope > 0 else a
-            break
+    if holds.any():
+        i = int(np.argmax(holds))  # the first piece that holds it
+        a, b = float(points[i]), float(points[i + 1])
+        mid = 0.5 * (a + b)
+        free = (w_a * mid > lo_a) & (w_a * mid < hi_a)
+        slope = float(np.sum(w_a[free]))
+        lam = a + (total - float(ga[i])) / slope if slope > 0 else a
     out[act] = np.clip(w_a * lam, lo_a, hi_a)
     return out
 

@@ -14,8 +14,9 @@ and, in the same run, ANDES's 20 s time-domain simulation of its GB network
 or ANDES_PYTHON; bench/andes_setup.sh makes one). Ratios are against ANDES's TDS wall scaled
 to the same simulated time.
 
---network dynamic,phasor: the phasor (algebraic) network runs where ``eagc simulate`` has
-``--network``; otherwise it is skipped with a note.
+--network dynamic,phasor,phasor-bdf2: the phasor (algebraic) network with Radau IIA, or with
+BDF2 (``[control] phasor_integrator = "bdf2"``, added to the scenario), runs where
+``eagc simulate`` has ``--network``; otherwise it is skipped with a note.
 
 Usage: python bench/scaling.py [--cases five_bus,ieee39,...] [--network dynamic,phasor]
        [--duration 20] [--andes-python PATH] [--out table.md] [--json OUT] [--figure PNG]
@@ -65,6 +66,27 @@ def has_phasor() -> bool:
     return "--network" in out.stdout
 
 
+# what --network names: the case's network, and the phasor network's integrator
+NETWORKS = {"dynamic": ("dynamic", None), "phasor": ("phasor", "radau"),
+            "phasor-bdf2": ("phasor", "bdf2")}
+
+
+def scenario_for(scenario: str, network: str, folder: Path) -> str:
+    """``scenario`` with [control] phasor_integrator of ``network`` set (a file in folder)."""
+    import tomllib
+
+    from topology.toml_out import dumps
+
+    integrator = NETWORKS[network][1]
+    if integrator is None:
+        return scenario
+    raw = tomllib.loads(Path(scenario).read_text())
+    raw.setdefault("control", {})["phasor_integrator"] = integrator
+    out = folder / f"{Path(scenario).stem}_{network}.toml"
+    out.write_text(dumps(raw))
+    return str(out)
+
+
 def plant_only(case_arg: str, duration: float, scenario: str, network: str) -> dict:
     """(child) The plant alone over ``duration`` with inputs at zero; wall, CPU and sizes."""
     import numpy as np
@@ -75,7 +97,7 @@ def plant_only(case_arg: str, duration: float, scenario: str, network: str) -> d
     from topology.periods import periods_of
 
     t0 = time.perf_counter()
-    case = with_network(load_case(case_arg, scenario), network)
+    case = with_network(load_case(case_arg, scenario), NETWORKS[network][0])
     sim = PlantSimulator(case)
     t1, c1 = time.perf_counter(), time.process_time()
     tick = periods_of(case).tick
@@ -106,22 +128,23 @@ def run_child(args: list[str]) -> tuple[subprocess.CompletedProcess, float, floa
 def measure_case(label: str, case_arg: str, network: str, duration: float, scenario: str
                  ) -> dict:
     row: dict = {"case": label, "network": network}
-    say(f"{label}: plant alone, {network} network, {duration:g} s")
-    out, whole, _ = run_child([sys.executable, str(HERE / "scaling.py"), "--plant-only",
-                               case_arg, "--duration", str(duration), "--scenario", scenario,
-                               "--plant-network", network])
-    if out.returncode != 0:
-        row["error"] = (out.stderr.strip().splitlines() or ["failed"])[-1]
-        return row
-    row.update(json.loads(out.stdout.strip().splitlines()[-1]))
-    row["plant_whole_s"] = whole
-    say(f"{label}: eagc simulate --control eagc --network {network}, {duration:g} s")
     with tempfile.TemporaryDirectory() as tmp:
+        scen = scenario_for(scenario, network, Path(tmp))
+        say(f"{label}: plant alone, {network} network, {duration:g} s")
+        out, whole, _ = run_child([sys.executable, str(HERE / "scaling.py"), "--plant-only",
+                                   case_arg, "--duration", str(duration), "--scenario", scen,
+                                   "--plant-network", network])
+        if out.returncode != 0:
+            row["error"] = (out.stderr.strip().splitlines() or ["failed"])[-1]
+            return row
+        row.update(json.loads(out.stdout.strip().splitlines()[-1]))
+        row["plant_whole_s"] = whole
+        say(f"{label}: eagc simulate --control eagc --network {network}, {duration:g} s")
         cmd = [sys.executable, "-m", "eagc.cli", "simulate", case_arg, "--control", "eagc",
                "--duration", str(duration), "--out", str(Path(tmp) / "run"), "--no-plot",
-               "--quiet", "--scenario", scenario]
-        if network != "dynamic":
-            cmd += ["--network", network]
+               "--quiet", "--scenario", scen]
+        if NETWORKS[network][0] != "dynamic":
+            cmd += ["--network", NETWORKS[network][0]]
         out, whole, cpu = run_child(cmd)
         if out.returncode != 0:
             row["error"] = (out.stderr.strip().splitlines() or ["failed"])[-1]
@@ -203,7 +226,7 @@ def figure(rows: list[dict], gb: dict | None, duration: float, path: Path) -> No
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for net, mark in (("dynamic", "o"), ("phasor", "s")):
+    for net, mark in (("dynamic", "o"), ("phasor", "s"), ("phasor-bdf2", "^")):
         rs = sorted((r for r in rows if r["network"] == net and "simulate_inprocess_s" in r
                      and "buses" in r), key=lambda r: r["buses"])
         for key, what in (("simulate_inprocess_s", "eagc simulate (E-AGC, recorded)"),
@@ -248,11 +271,11 @@ def main() -> int:
         return 0
     nets = [n for n in args.network.split(",") if n]
     for n in nets:
-        if n not in ("dynamic", "phasor"):
-            ap.error(f"--network: unknown network {n!r} (dynamic, phasor)")
+        if n not in NETWORKS:
+            ap.error(f"--network: unknown network {n!r} ({', '.join(NETWORKS)})")
     notes = []
-    if "phasor" in nets and not has_phasor():
-        nets.remove("phasor")
+    if any(n != "dynamic" for n in nets) and not has_phasor():
+        nets = [n for n in nets if n == "dynamic"]
         notes.append("phasor network skipped: this eagc simulate has no --network option "
                      "(the phasor network is not merged yet)")
         say(notes[-1])

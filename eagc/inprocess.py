@@ -36,7 +36,7 @@ from topology.delay_budget import with_delay_rules
 from topology.load import resolve_scenario, with_control_mode
 from wire.faults import FaultPlan
 from wire.impair import inbox_for, receive
-from wire.outputs import Numberer, Out, OutBatch
+from wire.outputs import BatchNumbering, Numberer, Out, OutBatch
 from wire.protocol import Keys, Message
 
 
@@ -87,6 +87,7 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
     agents = {name: build() for name, build in make.items()}
     names = ["plant", *(gen_names if bank is not None else ()), *agents]
     numbers = {name: Numberer(name) for name in names}
+    batch_numbers = BatchNumbering(numbers)  # the numbers of the bank's and meas batches
     seed = case.scenario.impairment_seed if seed is None else seed
     inboxes = {name: inbox_for(rules, seed, name, per.tick) for name in names}
     inbox: dict[tuple[str, int], Message] = {}
@@ -132,7 +133,7 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
         """A batch's messages, each numbered by its sender; ``delivered``: into the inbox
         (the bank's inputs and outputs go to and from it as arrays)."""
         now = time.time_ns()
-        seqs = [numbers[s].take(key) for s, key in zip(batch.senders, batch.keys, strict=True)]
+        seqs = batch_numbers.take(batch)
         sink.write_batch(batch, seqs, now)
         if delivered or observe is not None:
             for key, msg in zip(batch.keys, batch.messages(seqs), strict=True):
@@ -202,6 +203,7 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
                 plant.advance()
             if progress:
                 progress(k * per.tick, duration)
+        batch_numbers.settle()
         for name, num in numbers.items():
             if name in plan.never_back():
                 continue  # killed: no end of stream

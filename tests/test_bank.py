@@ -152,3 +152,22 @@ def test_a_batch_feeds_the_summary_as_its_messages_do():
     assert one.accounting.seqs == batched.accounting.seqs
     assert one.accounting.sender_of == batched.accounting.sender_of
     assert len(one.accounting.seqs) == 3 * len(gens) + 1  # and the grid
+
+
+def test_batch_numbering_gives_what_each_senders_numberer_would():
+    from wire.outputs import BatchNumbering
+
+    keys, senders = ("k/a", "k/b", "k/c"), ("gen/a", "gen/b", "plant")
+    batch = OutBatch("u", senders, keys, 0, 0.0, 0.2, ("u",), ([0.0, 0.0, 0.0],))
+    mine = {s: Numberer(s, first=3 if s == "gen/b" else 0) for s in senders}
+    ref = {s: Numberer(s, first=3 if s == "gen/b" else 0) for s in senders}
+    mine["plant"].message(batch.outs()[0]._replace(key="k/other"))  # its other traffic
+    ref["plant"].message(batch.outs()[0]._replace(key="k/other"))
+    numbering = BatchNumbering(mine)
+    for _ in range(5):
+        got = numbering.take(batch)
+        assert got == [ref[s].take(k) for s, k in zip(senders, keys, strict=True)]
+    numbering.settle()
+    for s in senders:
+        assert mine[s].seq == ref[s].seq and mine[s].sent == ref[s].sent
+        assert mine[s].end_of_stream("eos") == ref[s].end_of_stream("eos")

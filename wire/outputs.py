@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
+
 from wire.protocol import Message, relative_key
 
 
@@ -87,3 +89,37 @@ class Numberer:
             val["first"] = float(self.first)
         val.update({f"r:{reason}": float(n) for reason, n in sorted((rejected or {}).items())})
         return self.message(Out(key, "eos", 0, 0.0, 1.0, val))
+
+
+class BatchNumbering:
+    """The sequence numbers of batches that repeat one layout of (sender, key) rows tick
+    after tick (the same ``keys`` tuple), kept as one array a layout: what ``Numberer.take``
+    of each row gives, for a batch of many units at once. ``settle`` books them into each
+    sender's Numberer; it must come before those number anything else on these keys or
+    report their counts (the end of stream)."""
+
+    def __init__(self, numbers: dict[str, Numberer]):
+        self.numbers = numbers
+        self._layouts: dict[int, list] = {}  # id(keys) -> [keys, senders, next seqs, batches]
+
+    def take(self, batch: OutBatch) -> list[int]:
+        layout = self._layouts.get(id(batch.keys))
+        if layout is None or layout[0] is not batch.keys:
+            nums = self.numbers
+            first = [nums[s].seq.get(k, nums[s].first)
+                     for s, k in zip(batch.senders, batch.keys, strict=True)]
+            layout = self._layouts[id(batch.keys)] = [batch.keys, batch.senders,
+                                                      np.array(first, np.int64), 0]
+        seqs = layout[2].tolist()
+        layout[2] += 1
+        layout[3] += 1
+        return seqs
+
+    def settle(self) -> None:
+        """Book every layout's numbers into the senders' Numberers (then start afresh)."""
+        for keys, senders, following, batches in self._layouts.values():
+            for sender, key, seq in zip(senders, keys, following.tolist(), strict=True):
+                num = self.numbers[sender]
+                num.seq[key] = seq
+                num.sent += batches
+        self._layouts = {}
