@@ -292,6 +292,11 @@ class RadauStepper:
         raise ConvergenceError("Newton iteration of the Radau stages did not converge")
 
 
+# Newton's tolerance of a BDF2 step (relative to 1 + |x|): a thousandth of the truncation error
+# it makes at 20 ms (about 1e-5 pu on ieee39's speeds); Radau's 1e-10 would buy nothing here
+BDF2_NEWTON_TOLERANCE = 1e-8
+
+
 class Bdf2Stepper(RadauStepper):
     """Advance M x' = f(x) by fixed steps of the two-step backward differentiation formula
 
@@ -306,6 +311,10 @@ class Bdf2Stepper(RadauStepper):
     Radau, it damps what is too fast for the step (an exciter loop's tens of Hz) instead of
     ringing with it, which the trapezoidal rule does.
     """
+
+    def __init__(self, rhs: Rhs, jac: Jac, n: int, tol: float | None = None, **options):
+        super().__init__(rhs, jac, n, tol=BDF2_NEWTON_TOLERANCE if tol is None else tol,
+                         **options)
 
     def _solvers_for(self, J, h: float) -> tuple:
         shift = 1.5 / h
