@@ -21,7 +21,7 @@ from mcap.writer import CompressionType, Writer
 
 from recordings.errors import RecordingError
 from recordings.mcapwrite import ChunkedWriter
-from wire.protocol import KINDS, encode, json_schema
+from wire.protocol import KINDS, encode, encode_batch, json_schema
 
 PROFILE = "eagc"
 CHUNK_SIZE = 256 * 1024
@@ -64,8 +64,16 @@ class McapSink:
 
     def write_batch(self, batch, seqs: list[int], log_ns: int) -> None:
         """Every message of a ``wire.outputs.OutBatch``, numbered ``seqs``, as its own."""
-        for key, msg in zip(batch.keys, batch.messages(seqs), strict=True):
-            self.write(key, encode(msg), log_ns, log_ns, msg.seq)
+        b = batch
+        self.write_payloads(b.keys, encode_batch(b.kind, b.senders, seqs, b.tick, b.t, b.ttl,
+                                                 b.fields, b.columns), log_ns, seqs)
+
+    def write_payloads(self, keys: tuple[str, ...], payloads: list[bytes], log_ns: int,
+                       seqs: list[int]) -> None:
+        """``write`` of each payload on its key, all at log (and publish) time ``log_ns``."""
+        channels, channel = self._channels, self.channel
+        ids = [channels.get(key) or channel(key) for key in keys]
+        self.w.add_messages(ids, log_ns, payloads, seqs)
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
         self.w.add_metadata(name, data)

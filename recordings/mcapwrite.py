@@ -129,6 +129,33 @@ class ChunkedWriter:
         if self._size > self._chunk_size:
             self._finish_chunk()
 
+    def add_messages(self, channel_ids: list[int], log_time: int, datas: list[bytes],
+                     sequences: list[int]) -> None:
+        """``add_message`` of each (same log and publish time), in order: the same records,
+        indexes and chunk boundaries, with the per-call work done once."""
+        head, fixed, opcode = _MESSAGE_HEAD, _MESSAGE_FIXED, Opcode.MESSAGE
+        head_size, limit = _MESSAGE_HEAD.size, self._chunk_size
+        for cid, data, seq in zip(channel_ids, datas, sequences, strict=True):
+            parts, offset = self._parts, self._size
+            parts.append(head.pack(opcode, fixed + len(data), cid, seq, log_time, log_time))
+            parts.append(data)
+            self._size = offset + head_size + len(data)
+            idx = self._index.get(cid)
+            if idx is None:
+                idx = self._index[cid] = array("Q")
+            idx.append(log_time)
+            idx.append(offset)
+            self._counts[cid] += 1
+            if self._chunk_messages == 0:
+                self._chunk_start = self._chunk_end = log_time
+            elif log_time < self._chunk_start:
+                self._chunk_start = log_time
+            elif log_time > self._chunk_end:
+                self._chunk_end = log_time
+            self._chunk_messages += 1
+            if self._size > limit:
+                self._finish_chunk()
+
     def _finish_chunk(self) -> None:
         """Compress and write the chunk in progress and its message indexes (a chunk without
         messages is kept: its schema and channel records go out with the next one)."""

@@ -174,9 +174,7 @@ def serve() -> None:
                         _, b, seqs, log_ns = record
                         payloads = encode_batch(b.kind, b.senders, seqs, b.tick, b.t, b.ttl,
                                                 b.fields, b.columns)
-                        write = sink.write
-                        for key, payload, seq in zip(b.keys, payloads, seqs, strict=True):
-                            write(key, payload, log_ns, log_ns, seq)
+                        sink.write_payloads(b.keys, payloads, log_ns, seqs)
                         if add is None:
                             continue
                         # messages that pass decode's checks are what decode would return

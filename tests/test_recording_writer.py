@@ -217,3 +217,29 @@ def test_ctrl_c_during_simulate_finishes_the_file_and_leaves_no_writer(tmp_path)
     time.sleep(0.3)
     left = subprocess.run(["pgrep", "-s", str(proc.pid)], capture_output=True, text=True)
     assert left.stdout.strip() == "", left.stdout
+
+
+def test_add_messages_writes_what_add_message_of_each_writes():
+    """A group of messages at one log time (a batch of many units) against one call each:
+    the same file, byte for byte, chunk boundaries included."""
+    files = []
+    for grouped in (False, True):
+        buf = io.BytesIO()
+        w = ChunkedWriter(buf, chunk_size=4 * 1024)
+        w.start(profile="eagc", library="test")
+        sid = w.register_schema("eagc.u", "jsonschema", b"{}")
+        chans = [w.register_channel(f"eagc/t/gen/G{i}/u", "msgpack", sid, {"kind": "u"})
+                 for i in range(7)]
+        rng = np.random.default_rng(4)
+        for k in range(300):
+            datas = [rng.bytes(int(rng.integers(1, 90))) for _ in chans]
+            seqs = [k + i for i in range(len(chans))]
+            log = 1_000 + 20 * k - int(rng.integers(0, 30))  # not always later
+            if grouped:
+                w.add_messages(chans, log, datas, seqs)
+            else:
+                for c, d, q in zip(chans, datas, seqs, strict=True):
+                    w.add_message(c, log, d, log, q)
+        w.finish()
+        files.append(buf.getvalue())
+    assert files[0] == files[1] and len(files[0]) > 20 * 4 * 1024  # many chunks
