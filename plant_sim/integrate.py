@@ -271,25 +271,37 @@ class RadauStepper:
             Z += dZ
             self.stats["newton_iterations"] += 1
             err = np.multiply(np.abs(dZ, out=dZ), inv_scale, out=dZ).max()  # dZ is spent
-            if it > 0:
-                rate = err / prev  # contraction of simplified Newton
-                if rate >= 0.9:
-                    break
-                eta = rate / (1.0 - rate)
-                # at this rate the iterations left cannot reach tol: fail now, not after them
-                # (Hairer & Wanner IV.8; a kink of a limiter inside the step does this)
-                if eta * err * rate ** (self.max_iter - 1 - it) > 1.0:
-                    break
-            # converged when the estimated error left, eta * |dZ|, is within tol
-            # (Hairer & Wanner IV.8 (8.10)); eta of the first iteration from the last step
-            if eta * err <= 1.0:
-                self.stats["steps"] += 1
-                self._count_iterations(it + 1)
+            verdict, eta = self._verdict(it, err, prev, eta)
+            if verdict is False:
+                break
+            if verdict:
                 self._z_prev, self._z_h = Z, h
-                self._eta = max(eta, 1e-2) ** 0.8
                 return x + Z[:, 2]
             prev = err
         raise ConvergenceError("Newton iteration of the Radau stages did not converge")
+
+    def _verdict(self, it: int, err: float, prev: float, eta: float
+                 ) -> tuple[bool | None, float]:
+        """Simplified Newton after iteration ``it`` with scaled increment ``err`` (``prev``
+        before it): (True: converged, and booked; False: give up; None: go on) and the rate
+        factor eta = rate / (1 - rate) (Hairer & Wanner IV.8)."""
+        if it > 0:
+            rate = err / prev  # contraction of simplified Newton
+            if rate >= 0.9:
+                return False, eta
+            eta = rate / (1.0 - rate)
+            # at this rate the iterations left cannot reach tol: fail now, not after them
+            # (a kink of a limiter inside the step does this)
+            if eta * err * rate ** (self.max_iter - 1 - it) > 1.0:
+                return False, eta
+        # converged when the estimated error left, eta * |dZ|, is within tol
+        # (Hairer & Wanner IV.8 (8.10)); eta of the first iteration from the last step
+        if eta * err <= 1.0:
+            self.stats["steps"] += 1
+            self._count_iterations(it + 1)
+            self._eta = max(eta, 1e-2) ** 0.8
+            return True, eta
+        return None, eta
 
 
 # Newton's tolerance of a BDF2 step (relative to 1 + |x|): a thousandth of the truncation error
@@ -379,18 +391,11 @@ class Bdf2Stepper(RadauStepper):
             x1 = x1 + dx
             self.stats["newton_iterations"] += 1
             err = float(np.max(np.abs(dx) * inv_scale))
-            if it > 0:
-                rate = err / prev
-                if rate >= 0.9:
-                    break
-                eta = rate / (1.0 - rate)
-                if eta * err * rate ** (self.max_iter - 1 - it) > 1.0:
-                    break
-            if eta * err <= 1.0:
-                self.stats["steps"] += 1
-                self._count_iterations(it + 1)
+            verdict, eta = self._verdict(it, err, prev, eta)
+            if verdict is False:
+                break
+            if verdict:
                 self._z_prev, self._z_h, self._f_end = x.copy(), h, f1
-                self._eta = max(eta, 1e-2) ** 0.8
                 return x1
             prev = err
         raise _StalledError(x1)

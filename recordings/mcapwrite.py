@@ -107,37 +107,18 @@ class ChunkedWriter:
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                     sequence: int = 0) -> None:
         """One message record into the chunk in progress (the hot path)."""
-        parts = self._parts
-        offset = self._size
-        parts.append(_MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id,
-                                        sequence, log_time, publish_time))
-        parts.append(data)
-        self._size = offset + _MESSAGE_HEAD.size + len(data)
-        idx = self._index.get(channel_id)
-        if idx is None:
-            idx = self._index[channel_id] = array("Q")
-        idx.append(log_time)
-        idx.append(offset)
-        self._counts[channel_id] += 1
-        if self._chunk_messages == 0:
-            self._chunk_start = self._chunk_end = log_time
-        elif log_time < self._chunk_start:
-            self._chunk_start = log_time
-        elif log_time > self._chunk_end:
-            self._chunk_end = log_time
-        self._chunk_messages += 1
-        if self._size > self._chunk_size:
-            self._finish_chunk()
+        self.add_messages((channel_id,), log_time, (data,), (sequence,), publish_time)
 
-    def add_messages(self, channel_ids: list[int], log_time: int, datas: list[bytes],
-                     sequences: list[int]) -> None:
-        """``add_message`` of each (same log and publish time), in order: the same records,
-        indexes and chunk boundaries, with the per-call work done once."""
+    def add_messages(self, channel_ids, log_time: int, datas, sequences,
+                     publish_time: int | None = None) -> None:
+        """Message records of one log (and publish) time into the chunk in progress, in
+        order; a new chunk is begun wherever one message fills it."""
         head, fixed, opcode = _MESSAGE_HEAD, _MESSAGE_FIXED, Opcode.MESSAGE
         head_size, limit = _MESSAGE_HEAD.size, self._chunk_size
+        published = log_time if publish_time is None else publish_time
         for cid, data, seq in zip(channel_ids, datas, sequences, strict=True):
             parts, offset = self._parts, self._size
-            parts.append(head.pack(opcode, fixed + len(data), cid, seq, log_time, log_time))
+            parts.append(head.pack(opcode, fixed + len(data), cid, seq, log_time, published))
             parts.append(data)
             self._size = offset + head_size + len(data)
             idx = self._index.get(cid)
