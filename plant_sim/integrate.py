@@ -195,8 +195,9 @@ class RadauStepper:
         """One step of size h from (t, x); returns x(t + h).
 
         A step whose Newton iteration fails is retried with factors made at (t, x) unless
-        its factors were made there already (the retry would repeat the same arithmetic),
-        then taken as two half steps; the factors of h made at (t, x) are kept for the steps
+        its factors were made there already (the retry would repeat the same arithmetic;
+        one that stalls with those continues with factors made where it got to, in
+        ``_solve``), then taken as two half steps; the factors of h made at (t, x) are kept for the steps
         after them (the half steps need their own)."""
         if self._solvers is None or abs(self._h - h) > 1e-9 * h or self._stale:
             self._factor(t, x, h)
@@ -262,8 +263,25 @@ class RadauStepper:
                 f0 = f0 * self.mass[:, 0]
             Z = np.outer(f0, RADAU_C * h)  # predictor: explicit Euler to each stage
         inv_scale = (1.0 / (self.tol * (1.0 + np.abs(x))))[:, None]
+        try:
+            return self._stage_newton(t, x, h, Z, ts, inv_scale)
+        except _StalledError as exc:
+            if self._factor_age > 0:  # step() refreshes them at x0 first
+                raise ConvergenceError(str(exc)) from None
+            reached = exc.x1
+        # stalled with factors made at this step's start: a limiter's kink was crossed on
+        # the way (the Jacobian of x0's side of it); factors made at the step's end where
+        # Newton got to are on the step's side of it
+        self._factor(t + RADAU_C_INSIDE[2] * h, x + reached[:, 2], h)
+        self._eta = 1.0
+        return self._stage_newton(t, x, h, reached, ts, inv_scale)
+
+    def _stage_newton(self, t: float, x: np.ndarray, h: float, Z: np.ndarray, ts: np.ndarray,
+                      inv_scale: np.ndarray) -> np.ndarray:
+        """Simplified Newton on the stages from Z; _StalledError with where it got to."""
         prev = np.inf
         eta = self._eta
+        Z = Z.copy()
         for it in range(self.max_iter):
             F = self.rhs(t, x[:, None] + Z, ts)
             self.stats["rhs_calls"] += 1
@@ -278,7 +296,7 @@ class RadauStepper:
                 self._z_prev, self._z_h = Z, h
                 return x + Z[:, 2]
             prev = err
-        raise ConvergenceError("Newton iteration of the Radau stages did not converge")
+        raise _StalledError(Z, "Newton iteration of the Radau stages did not converge")
 
     def _verdict(self, it: int, err: float, prev: float, eta: float
                  ) -> tuple[bool | None, float]:
@@ -398,12 +416,13 @@ class Bdf2Stepper(RadauStepper):
                 self._z_prev, self._z_h, self._f_end = x.copy(), h, f1
                 return x1
             prev = err
-        raise _StalledError(x1)
+        raise _StalledError(x1, "Newton iteration of the BDF2 step did not converge")
 
 
 class _StalledError(ConvergenceError):
-    """A BDF2 Newton iteration that stopped short, with where it got to."""
+    """A Newton iteration that stopped short, with where it got to (Radau's stages or BDF2's
+    end state)."""
 
-    def __init__(self, x1: np.ndarray):
-        super().__init__("Newton iteration of the BDF2 step did not converge")
+    def __init__(self, x1: np.ndarray, text: str):
+        super().__init__(text)
         self.x1 = x1
