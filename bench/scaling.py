@@ -14,9 +14,10 @@ and, in the same run, ANDES's 20 s time-domain simulation of its GB network
 or ANDES_PYTHON; bench/andes_setup.sh makes one). Ratios are against ANDES's TDS wall scaled
 to the same simulated time.
 
---network dynamic,phasor,phasor-bdf2: the phasor (algebraic) network with Radau IIA, or with
-BDF2 (``[control] phasor_integrator = "bdf2"``, added to the scenario), runs where
-``eagc simulate`` has ``--network``; otherwise it is skipped with a note.
+--network dynamic,phasor,dynamic-bdf2,phasor-bdf2: the dynamic or the phasor (algebraic)
+network with Radau IIA, or with BDF2 (``[control] plant_integrator = "bdf2"`` and
+``plant_substeps = 1``, or ``phasor_integrator = "bdf2"``, added to the scenario); the
+phasor network runs where ``eagc simulate`` has ``--network``, else it is skipped with a note.
 
 Usage: python bench/scaling.py [--cases five_bus,ieee39,...] [--network dynamic,phasor]
        [--duration 20] [--andes-python PATH] [--out table.md] [--json OUT] [--figure PNG]
@@ -66,22 +67,23 @@ def has_phasor() -> bool:
     return "--network" in out.stdout
 
 
-# what --network names: the case's network, and the phasor network's integrator
-NETWORKS = {"dynamic": ("dynamic", None), "phasor": ("phasor", "radau"),
-            "phasor-bdf2": ("phasor", "bdf2")}
+# what --network names: the case's network, and what its scenario's [control] adds
+NETWORKS = {"dynamic": ("dynamic", {}), "phasor": ("phasor", {}),
+            "dynamic-bdf2": ("dynamic", {"plant_integrator": "bdf2", "plant_substeps": 1}),
+            "phasor-bdf2": ("phasor", {"phasor_integrator": "bdf2"})}
 
 
 def scenario_for(scenario: str, network: str, folder: Path) -> str:
-    """``scenario`` with [control] phasor_integrator of ``network`` set (a file in folder)."""
+    """``scenario`` with the [control] settings of ``network`` (a file in folder)."""
     import tomllib
 
     from topology.toml_out import dumps
 
-    integrator = NETWORKS[network][1]
-    if integrator is None:
+    settings = NETWORKS[network][1]
+    if not settings:
         return scenario
     raw = tomllib.loads(Path(scenario).read_text())
-    raw.setdefault("control", {})["phasor_integrator"] = integrator
+    raw.setdefault("control", {}).update(settings)
     out = folder / f"{Path(scenario).stem}_{network}.toml"
     out.write_text(dumps(raw))
     return str(out)
@@ -226,7 +228,8 @@ def figure(rows: list[dict], gb: dict | None, duration: float, path: Path) -> No
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for net, mark in (("dynamic", "o"), ("phasor", "s"), ("phasor-bdf2", "^")):
+    for net, mark in (("dynamic", "o"), ("phasor", "s"), ("dynamic-bdf2", "v"),
+                      ("phasor-bdf2", "^")):
         rs = sorted((r for r in rows if r["network"] == net and "simulate_inprocess_s" in r
                      and "buses" in r), key=lambda r: r["buses"])
         for key, what in (("simulate_inprocess_s", "eagc simulate (E-AGC, recorded)"),
@@ -274,8 +277,8 @@ def main() -> int:
         if n not in NETWORKS:
             ap.error(f"--network: unknown network {n!r} ({', '.join(NETWORKS)})")
     notes = []
-    if any(n != "dynamic" for n in nets) and not has_phasor():
-        nets = [n for n in nets if n == "dynamic"]
+    if any(NETWORKS[n][0] == "phasor" for n in nets) and not has_phasor():
+        nets = [n for n in nets if NETWORKS[n][0] == "dynamic"]
         notes.append("phasor network skipped: this eagc simulate has no --network option "
                      "(the phasor network is not merged yet)")
         say(notes[-1])

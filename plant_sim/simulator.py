@@ -36,7 +36,9 @@ class PlantSimulator:
         self._pending_trips = list(self.dist.line_trips)
         self._break_list = self.dist.breakpoints().tolist()  # sorted
         mass = mass_diagonal(self.plant)  # phasor network: M singular (plant_sim.phasor)
-        bdf2 = is_phasor(case) and case.control.get("phasor_integrator") == "bdf2"
+        # the integrator of this network (plant_integrator or phasor_integrator)
+        integrator_key = "phasor_integrator" if is_phasor(case) else "plant_integrator"
+        bdf2 = case.control.get(integrator_key, "radau") == "bdf2"
         self.stepper = (Bdf2Stepper if bdf2 else RadauStepper)(
             self._rhs, self._jac, self.plant.n, dense=self.plant.dense, mass=mass,
             sparse_solver=None if mass is None else BranchEliminatedSolver(self.plant.lay))

@@ -313,20 +313,24 @@ def test_bdf2_is_second_order_on_odes_and_on_an_index_one_dae(mass):
     assert errs[0] / errs[1] > 3.5 and errs[1] / errs[2] > 3.5  # 4 x per halving
 
 
-def test_bdf2_phasor_network_follows_radau_on_ieee39():
-    """ieee39, phasor network, every load +2 % at 1 s, 10 s, one step per 20 ms period: BDF2
-    (one factorisation a step) against Radau IIA. The system frequency (the generators'
-    mean speed) within 1.5 mHz all along (0.73 mHz measured) and its nadir within
-    0.1 mHz; every unit's speed within 3 mHz (BDF2 damps the local modes, 1.7 mHz)."""
+@pytest.mark.parametrize("network", ["phasor", "dynamic"])
+def test_bdf2_follows_radau_on_ieee39(network):
+    """ieee39, every load +2 % at 1 s, 10 s, one step per 20 ms period: BDF2 (one
+    factorisation a step; ``phasor_integrator`` or ``plant_integrator``) against Radau IIA.
+    The system frequency (the generators' mean speed) within 1.5 mHz all along (0.73 and
+    0.75 mHz measured) and its nadir within 0.1 mHz; every unit's speed within 3 mHz (BDF2
+    damps the local modes: 1.7 mHz)."""
     from dataclasses import replace
 
     from plant_sim.measure import generator_measurements
 
+    key = f"{'phasor' if network == 'phasor' else 'plant'}_integrator"
     speeds = {}
     for integrator in ("radau", "bdf2"):
-        case = _phasor("ieee39", {"duration_s": 10.0, "event": [
-            {"kind": "load_step", "t": 1.0, "loads": "all", "scale": 1.02}]})
-        case = replace(case, control={**case.control, "phasor_integrator": integrator})
+        case = with_network(_phasor("ieee39", {"duration_s": 10.0, "event": [
+            {"kind": "load_step", "t": 1.0, "loads": "all", "scale": 1.02}]}), network)
+        case = replace(case, control={**case.control, key: integrator})
+        assert case.control["plant_substeps"] == 1
         sim = PlantSimulator(case)
         u, rows = np.zeros(case.gens.n), []
         for _ in range(500):
@@ -342,9 +346,10 @@ def test_bdf2_phasor_network_follows_radau_on_ieee39():
     assert np.max(np.abs(bdf2 - radau)) < 3.0
 
 
-def test_bad_phasor_integrator_is_one_line():
+@pytest.mark.parametrize("key", ["phasor_integrator", "plant_integrator"])
+def test_bad_integrator_is_one_line(key):
     case = load_case("five_bus")
     raw = dict(case.raw)
-    raw["control"] = {**raw.get("control", {}), "phasor_integrator": "euler"}
-    with pytest.raises(TopologyError, match="'phasor_integrator' must be 'radau' or 'bdf2'"):
+    raw["control"] = {**raw.get("control", {}), key: "euler"}
+    with pytest.raises(TopologyError, match=f"'{key}' must be 'radau' or 'bdf2'"):
         build_case(raw, case.source)

@@ -623,9 +623,10 @@ def _build_control(src: str, raw: Any) -> dict[str, Any]:
     if out["network"] not in ("dynamic", "phasor"):
         raise TopologyError(f"{src}: [control]: 'network' must be 'dynamic' or 'phasor' "
                             f"(got {out['network']!r})")
-    if out["phasor_integrator"] not in ("radau", "bdf2"):
-        raise TopologyError(f"{src}: [control]: 'phasor_integrator' must be 'radau' or "
-                            f"'bdf2' (got {out['phasor_integrator']!r})")
+    for key in ("plant_integrator", "phasor_integrator"):
+        if out[key] not in ("radau", "bdf2"):
+            raise TopologyError(f"{src}: [control]: '{key}' must be 'radau' or 'bdf2' "
+                                f"(got {out[key]!r})")
     for table in ("agc", "agc_utility"):
         if out[table]["participation"] not in ("rating", "economic"):
             raise TopologyError(f"{src}: [control.{table}]: 'participation' must be 'rating' "

@@ -225,6 +225,12 @@ TABLES: dict[str, tuple[Field, ...]] = {
            "integrator steps per base period with the phasor network (no 190-1860 Hz network "
            "modes to follow: on ACTIVSg2000 one step per 20 ms gives the nadir and settled "
            "frequency of four to 1e-6 mHz; tests/test_scaling.py)"),
+        _f("plant_integrator", str, "", "radau", "",
+           "integrator of the dynamic network: 'radau' (3-stage Radau IIA, order 5) or "
+           "'bdf2' (two-step BDF, order 2, L-stable: one real factorisation a step; with "
+           "plant_substeps = 1 about 6 x faster on ACTIVSg2000, the system frequency within "
+           "0.6 mHz, but it damps the local electromechanical modes and, like Radau at "
+           "these steps, the network's own; docs/formulation.md)"),
         _f("phasor_integrator", str, "", "radau", "",
            "integrator of the phasor network: 'radau' (3-stage Radau IIA, order 5, the "
            "dynamic network's) or 'bdf2' (two-step BDF, order 2, L-stable, one real "
