@@ -79,6 +79,7 @@ def verify(path: Path, process: str) -> VerifyResult:
     inputs: dict[tuple[str, int], Message] = {}
     sent: dict[str, list[bytes]] = {}
     input_keys = set(logic.inputs())
+    last_sent = -1  # the last tick of a message of the process in the file
     for (key, data, *_), (_, msg) in zip(run.messages, run.decoded or [], strict=True):
         if msg is None:
             continue
@@ -86,6 +87,7 @@ def verify(path: Path, process: str) -> VerifyResult:
             inputs[(key, msg.tick)] = msg
         if msg.sender == process and msg.kind != "eos":
             sent.setdefault(key, []).append((msg.seq, data))
+            last_sent = max(last_sent, msg.tick)
     recorded = {k: dict(v) for k, v in sent.items()}  # key -> seq -> payload
     numbers = Numberer(process)
     compared = 0
@@ -103,6 +105,8 @@ def verify(path: Path, process: str) -> VerifyResult:
     # in its last tick: what is missing there is the end of the file, not a difference
     incomplete = not message_accounting(run.decoded or run.messages,
                                         tuple(plan.never_back()))["complete"]
+    if incomplete:  # its messages may go on past the plant's last grid in the file (the
+        n_ticks = max(n_ticks, last_sent)  # trajectories' ticks): replay them too
 
     def ended(k: int, why: str) -> VerifyResult:
         if incomplete:

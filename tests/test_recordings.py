@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import queue
+import re
 import signal
 import subprocess
 import sys
@@ -113,6 +114,34 @@ def test_verify_passes_then_reports_an_altered_output(tmp_path, lockstep_run):
     assert res.returncode == 1
     assert "gen/G1: DIFFERS" in res.stdout and "area/1: identical" in res.stdout
     assert "eagc/rec/gen/G1/u tick 200 seq 200: u: recorded" in res.stdout
+
+
+def test_verify_calls_outputs_past_the_last_recorded_grid_the_end_not_a_difference(
+        tmp_path, lockstep_run):
+    """A run stopped at once can leave the plant's grid behind the units' u in the file
+    (grid and u reach the recorder on different publishers): the process's own messages
+    past the last grid are replayed (their inputs are there) and the file's end is called
+    truncated, not a difference."""
+    path = lockstep_run / "run.mcap"
+    cut = tmp_path / "cut.mcap"
+    rec = open_recording(path)
+    sink = McapSink(cut)
+    for name, meta in rec.metadata.items():
+        sink.metadata(name, meta)
+    for name, data in rec.attachments.items():
+        sink.attach(name, data, 0)
+    for key, data, lt, pt, seq in iter_messages(path):
+        msg = decode(data)
+        if msg.kind == "eos" or (msg.kind == "grid" and msg.tick > 40) or msg.tick > 60:
+            continue  # no end of stream: an incomplete file; its grid stops at tick 40
+        sink.write(key, data, lt, pt, seq)
+    sink.close()
+    res = eagc("verify", str(cut), "--process", "gen/G1", "--report")
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "DIFFERS" not in res.stdout
+    # the u of ticks 41-60 were compared too: 61 u and 13 zc messages
+    assert re.search(r"gen/G1: truncated: identical up to t = [\d.]+ s", res.stdout), res.stdout
+    assert "(74 messages compared)" in res.stdout, res.stdout
 
 
 def _synthetic(path: Path, n: int = 200, span_s: float = 2.0) -> list[tuple[str, bytes]]:
