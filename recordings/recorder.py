@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import queue
+import signal
 import subprocess
 import sys
 import threading
@@ -103,6 +104,11 @@ def reclaim_cpu() -> None:
             os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
         except (AttributeError, OSError):
             pass
+
+
+def _stopped(signum: int, frame) -> None:
+    reclaim_cpu()
+    raise KeyboardInterrupt
 
 
 def _summarizer(case, conf: RunConfig):
@@ -217,6 +223,10 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
     threading.Thread(target=lambda: summarizer.append(_summarizer(case, conf)),
                      daemon=True).start()
     yield_cpu_to_control()  # after the set-up (the run waits for it), before the session
+    # stopped (SIGTERM: the launcher's stop, or its death): normal scheduling first, so the
+    # file is finished at once even when control processes keep every core busy (at
+    # SCHED_IDLE that took 12-15 s under load, past the launcher's wait for no orphans)
+    signal.signal(signal.SIGTERM, _stopped)
     try:
         with Node(conf.endpoint, conf.run_id, "recorder", auth_key=conf.auth_key,
                   nonce=conf.run_nonce) as node:
