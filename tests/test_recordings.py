@@ -89,6 +89,21 @@ def test_simulate_records_the_same_bytes_as_the_distributed_run(tmp_path, lockst
         assert a[key] == b[key], key
 
 
+def _copy_recording(path: Path, out: Path, change) -> None:
+    """A copy of a recording (metadata, attachments, messages) with each payload replaced by
+    ``change(key, payload)``, or left out where that is None."""
+    rec = open_recording(path)
+    sink = McapSink(out)
+    for name, meta in rec.metadata.items():
+        sink.metadata(name, meta)
+    for name, data in rec.attachments.items():
+        sink.attach(name, data, 0)
+    for key, data, lt, pt, seq in iter_messages(path):
+        if (kept := change(key, data)) is not None:
+            sink.write(key, kept, lt, pt, seq)
+    sink.close()
+
+
 def test_verify_passes_then_reports_an_altered_output(tmp_path, lockstep_run):
     path = lockstep_run / "run.mcap"
     res = eagc("verify", str(path))
@@ -96,20 +111,15 @@ def test_verify_passes_then_reports_an_altered_output(tmp_path, lockstep_run):
     assert res.stdout.count("identical") == 8
     # alter one recorded output of gen/G1 (u at tick 200) in a copy
     altered = tmp_path / "altered.mcap"
-    rec = open_recording(path)
-    sink = McapSink(altered)
-    for name, meta in rec.metadata.items():
-        sink.metadata(name, meta)
-    for name, data in rec.attachments.items():
-        sink.attach(name, data, 0)
-    for key, data, lt, pt, seq in iter_messages(path):
-        if key == "eagc/rec/gen/G1/u":
-            msg = decode(data)
-            if msg.tick == 200:
-                data = encode(Message(msg.kind, msg.sender, msg.seq, msg.tick, msg.t, msg.ttl,
-                                      {"u": msg.val["u"] + 1e-12}))
-        sink.write(key, data, lt, pt, seq)
-    sink.close()
+
+    def alter(key: str, data: bytes) -> bytes:
+        msg = decode(data)
+        if key == "eagc/rec/gen/G1/u" and msg.tick == 200:
+            return encode(Message(msg.kind, msg.sender, msg.seq, msg.tick, msg.t, msg.ttl,
+                                  {"u": msg.val["u"] + 1e-12}))
+        return data
+
+    _copy_recording(path, altered, alter)
     res = eagc("verify", str(altered), "--process", "gen/G1", "--process", "area/1", "--report")
     assert res.returncode == 1
     assert "gen/G1: DIFFERS" in res.stdout and "area/1: identical" in res.stdout
@@ -124,18 +134,13 @@ def test_verify_calls_outputs_past_the_last_recorded_grid_the_end_not_a_differen
     truncated, not a difference."""
     path = lockstep_run / "run.mcap"
     cut = tmp_path / "cut.mcap"
-    rec = open_recording(path)
-    sink = McapSink(cut)
-    for name, meta in rec.metadata.items():
-        sink.metadata(name, meta)
-    for name, data in rec.attachments.items():
-        sink.attach(name, data, 0)
-    for key, data, lt, pt, seq in iter_messages(path):
-        msg = decode(data)
-        if msg.kind == "eos" or (msg.kind == "grid" and msg.tick > 40) or msg.tick > 60:
-            continue  # no end of stream: an incomplete file; its grid stops at tick 40
-        sink.write(key, data, lt, pt, seq)
-    sink.close()
+
+    def keep(key: str, data: bytes) -> bytes | None:
+        msg = decode(data)  # no end of stream (an incomplete file); its grid stops at tick 40
+        drop = msg.kind == "eos" or (msg.kind == "grid" and msg.tick > 40) or msg.tick > 60
+        return None if drop else data
+
+    _copy_recording(path, cut, keep)
     res = eagc("verify", str(cut), "--process", "gen/G1", "--report")
     assert res.returncode == 0, res.stdout + res.stderr
     assert "DIFFERS" not in res.stdout
