@@ -16,7 +16,7 @@ from agents.component import ComponentParams, initial_component_state, supervise
 from agents.params import CONTROL_MODES, Periods
 from topology.case import Case
 from wire.outputs import OutBatch
-from wire.protocol import KINDS, Keys, Message
+from wire.protocol import KINDS, Keys, Message, past_lifetime
 
 U_FIELDS = tuple(KINDS["u"].fields)
 ZC_FIELDS = tuple(KINDS["zc"].fields)
@@ -60,8 +60,7 @@ class GeneratorBank:
         """Tick k with every unit's measured P_e (pu): u of every unit, and z_c at the
         area's ticks (GenLogic.step for each unit)."""
         now = k * self.per.tick
-        # within its time to live: wire.protocol.stale's test, unit by unit
-        supervised = ~(now - self.cmd_t > self.cmd_ttl + 1e-9)
+        supervised = ~past_lifetime(self.cmd_t, self.cmd_ttl, now)  # stale(), unit by unit
         self.state, self.v_up, u = supervised_step(
             self.prm, self.state, p_e, self.v_up, self.cmd_v_up, supervised, self._decay,
             local_control=self.local, first_tick=k == 0)

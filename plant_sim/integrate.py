@@ -175,21 +175,26 @@ class RadauStepper:
         self._stale, self._factor_age, self._fewest, self._extra = False, 0, 0, 0
         self.stats["factorisations"] += 1
 
+    def _mass_matrix(self):
+        """M: dense for the dense factors, else CSC (the identity for an ODE)."""
+        if self.dense:
+            return np.eye(self.n) if self.mass is None else np.diag(self.mass[:, 0])
+        return (sp.identity(self.n, format="csc") if self.mass is None
+                else sp.diags(self.mass[:, 0], format="csc"))
+
     def _solvers_for(self, J, h: float) -> tuple:
         """The solves of the real and the complex stage matrix, gamma/h M - J and mu/h M - J."""
+        M = self._mass_matrix()
         if self.dense:
             Jd = J.toarray() if sp.issparse(J) else np.asarray(J)
-            eye = np.eye(self.n) if self.mass is None else np.diag(self.mass[:, 0])
-            real = np.linalg.inv(RADAU_GAMMA / h * eye - Jd)
-            cplx = np.linalg.inv(RADAU_MU / h * eye - Jd)
+            real = np.linalg.inv(RADAU_GAMMA / h * M - Jd)
+            cplx = np.linalg.inv(RADAU_MU / h * M - Jd)
             return real.__matmul__, cplx.__matmul__
-        eye = (sp.identity(self.n, format="csc") if self.mass is None
-               else sp.diags(self.mass[:, 0], format="csc"))
         J = sp.csc_matrix(J)
         if self.sparse_solver is not None:
             return self.sparse_solver.pair(J, self.mass[:, 0], RADAU_GAMMA / h, RADAU_MU / h)
-        return (sparse_lu(RADAU_GAMMA / h * eye - J).solve,
-                sparse_lu((RADAU_MU / h * eye - J).astype(complex)).solve)
+        return (sparse_lu(RADAU_GAMMA / h * M - J).solve,
+                sparse_lu((RADAU_MU / h * M - J).astype(complex)).solve)
 
     def step(self, t: float, x: np.ndarray, h: float) -> np.ndarray:
         """One step of size h from (t, x); returns x(t + h).
@@ -197,8 +202,8 @@ class RadauStepper:
         A step whose Newton iteration fails is retried with factors made at (t, x) unless
         its factors were made there already (the retry would repeat the same arithmetic;
         one that stalls with those continues with factors made where it got to, in
-        ``_solve``), then taken as two half steps; the factors of h made at (t, x) are kept for the steps
-        after them (the half steps need their own)."""
+        ``_solve``), then taken as two half steps; the factors of h made at (t, x) are kept
+        for the steps after them (the half steps need their own)."""
         if self._solvers is None or abs(self._h - h) > 1e-9 * h or self._stale:
             self._factor(t, x, h)
         try:
@@ -249,6 +254,27 @@ class RadauStepper:
             self._stale = True  # a Jacobian from before these steps slows Newton down
 
     def _solve(self, t: float, x: np.ndarray, h: float) -> np.ndarray:
+        """The step's Newton iteration from its predictor. One that stalls with factors made
+        at this step's start has crossed a limiter's kink on the way (the Jacobian of x0's
+        side of it): it continues once with factors made at the step's end where it got to,
+        which are on the step's side (with older factors, ``step`` refreshes at x0 first)."""
+        start, setting = self._newton_start(t, x, h)
+        try:
+            return self._newton(t, x, h, start, setting)
+        except _StalledError as exc:
+            if self._factor_age > 0:
+                raise ConvergenceError(str(exc)) from None
+            reached = exc.x1
+        self._factor(t + RADAU_C_INSIDE[2] * h, self._end_state(x, reached), h)
+        self._eta = 1.0
+        return self._newton(t, x, h, reached, setting)
+
+    def _end_state(self, x: np.ndarray, Z: np.ndarray) -> np.ndarray:
+        """x(t + h) of stage increments Z (the last stage: c_3 = 1)."""
+        return x + Z[:, 2]
+
+    def _newton_start(self, t: float, x: np.ndarray, h: float) -> tuple[np.ndarray, tuple]:
+        """The stages' predictor, and (stage times, error scale) for ``_newton``."""
         n = self.n
         # stage times, kept strictly inside (t, t + h): inputs that step at a step boundary
         # are seen on the correct side whatever the rounding of t + h
@@ -262,23 +288,12 @@ class RadauStepper:
             if self.mass is not None:  # algebraic states: start from where they are
                 f0 = f0 * self.mass[:, 0]
             Z = np.outer(f0, RADAU_C * h)  # predictor: explicit Euler to each stage
-        inv_scale = (1.0 / (self.tol * (1.0 + np.abs(x))))[:, None]
-        try:
-            return self._stage_newton(t, x, h, Z, ts, inv_scale)
-        except _StalledError as exc:
-            if self._factor_age > 0:  # step() refreshes them at x0 first
-                raise ConvergenceError(str(exc)) from None
-            reached = exc.x1
-        # stalled with factors made at this step's start: a limiter's kink was crossed on
-        # the way (the Jacobian of x0's side of it); factors made at the step's end where
-        # Newton got to are on the step's side of it
-        self._factor(t + RADAU_C_INSIDE[2] * h, x + reached[:, 2], h)
-        self._eta = 1.0
-        return self._stage_newton(t, x, h, reached, ts, inv_scale)
+        return Z, (ts, (1.0 / (self.tol * (1.0 + np.abs(x))))[:, None])
 
-    def _stage_newton(self, t: float, x: np.ndarray, h: float, Z: np.ndarray, ts: np.ndarray,
-                      inv_scale: np.ndarray) -> np.ndarray:
+    def _newton(self, t: float, x: np.ndarray, h: float, Z: np.ndarray, setting: tuple
+                ) -> np.ndarray:
         """Simplified Newton on the stages from Z; _StalledError with where it got to."""
+        ts, inv_scale = setting
         prev = np.inf
         eta = self._eta
         Z = Z.copy()
@@ -347,23 +362,25 @@ class Bdf2Stepper(RadauStepper):
                          **options)
 
     def _solvers_for(self, J, h: float) -> tuple:
+        """The solve of BDF2's one matrix 3/(2h) M - J."""
         shift = 1.5 / h
         if self.dense:
             Jd = J.toarray() if sp.issparse(J) else np.asarray(J)
-            eye = np.eye(self.n) if self.mass is None else np.diag(self.mass[:, 0])
-            return (np.linalg.inv(shift * eye - Jd).__matmul__,)
+            return (np.linalg.inv(shift * self._mass_matrix() - Jd).__matmul__,)
         J = sp.csc_matrix(J)
         if self.sparse_solver is not None:
             return (self.sparse_solver.single(J, self.mass[:, 0], shift),)
-        eye = (sp.identity(self.n, format="csc") if self.mass is None
-               else sp.diags(self.mass[:, 0], format="csc"))
-        return (sparse_lu(shift * eye - J).solve,)
+        return (sparse_lu(shift * self._mass_matrix() - J).solve,)
 
     def end_derivative(self) -> np.ndarray | None:
         """f(x(t + h)) of the last step (its last Newton evaluation, to the tolerance)."""
         return None if self._z_prev is None else self._f_end
 
-    def _solve(self, t: float, x: np.ndarray, h: float) -> np.ndarray:
+    def _end_state(self, x: np.ndarray, x1: np.ndarray) -> np.ndarray:
+        return x1
+
+    def _newton_start(self, t: float, x: np.ndarray, h: float) -> tuple[np.ndarray, tuple]:
+        """The predictor of x(t + h), and (history, end time, error scale) for ``_newton``."""
         mass = None if self.mass is None else self.mass[:, 0]
         t1 = np.array([t + RADAU_C_INSIDE[2] * h])  # the step's end, just inside it
         before = self._z_prev  # x at the start of the last step (same h), or None
@@ -381,22 +398,13 @@ class Bdf2Stepper(RadauStepper):
         if mass is not None:
             history = mass * history
         x1 = 2.0 * x - before  # predictor: the last step, extrapolated
-        inv_scale = 1.0 / (self.tol * (1.0 + np.abs(x)))
-        scale = 1.5 / h  # the residual over 2/3 h: its Newton matrix is 3/(2h) M - J
-        try:
-            return self._newton(t, x, h, x1, history, scale, inv_scale, t1)
-        except _StalledError as exc:
-            if self._factor_age > 0:  # RadauStepper.step refreshes them at x0 first
-                raise ConvergenceError(str(exc)) from None
-            reached = exc.x1
-        # stalled with factors made at this step's start: a limiter's kink was crossed on
-        # the way (the Jacobian of x0's side of it); factors made where Newton got to
-        # are on the step's side of it
-        self._factor(t1[0], reached, h)
-        self._eta = 1.0
-        return self._newton(t, x, h, reached, history, scale, inv_scale, t1)
+        return x1, (history, t1, 1.0 / (self.tol * (1.0 + np.abs(x))))
 
-    def _newton(self, t, x, h, x1, history, scale, inv_scale, t1) -> np.ndarray:
+    def _newton(self, t: float, x: np.ndarray, h: float, x1: np.ndarray, setting: tuple
+                ) -> np.ndarray:
+        """Simplified Newton on x(t + h) from x1; _StalledError with where it got to."""
+        history, t1, inv_scale = setting
+        scale = 1.5 / h  # the residual over 2/3 h: its Newton matrix is 3/(2h) M - J
         (solve,) = self._solvers
         mass = None if self.mass is None else self.mass[:, 0]
         prev = np.inf

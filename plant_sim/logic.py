@@ -42,8 +42,7 @@ class PlantLogic:
         self.areas = [str(a) for a in case.areas.ids]
         self.keys = keys
         self.u_keys = [keys.u(g) for g in self.gens]
-        self.meas_keys = [keys.meas(g) for g in self.gens]
-        self._meas_keys = tuple(self.meas_keys)
+        self.meas_keys = tuple(keys.meas(g) for g in self.gens)
         self._plant_senders = ("plant",) * len(self.gens)
         self.tie_keys = [keys.tie(a) for a in self.areas]
         self.grid_key = keys.grid()
@@ -72,7 +71,7 @@ class PlantLogic:
         """Every generator's meas of tick k as one batch (a column per value)."""
         gm = self.generator_measurement(k)
         # as Python floats (the values a receiver decodes): no per-unit array indexing
-        return OutBatch("meas", self._plant_senders, self._meas_keys, k, k * self.tick,
+        return OutBatch("meas", self._plant_senders, self.meas_keys, k, k * self.tick,
                         self.ttl, MEAS_FIELDS,
                         tuple(getattr(gm, name).tolist() for name in MEAS_FIELDS))
 

@@ -62,18 +62,16 @@ class McapSink:
         """A message of this process's own, encoded here (publish time = log time)."""
         self.write(key, encode(msg), log_ns, log_ns, msg.seq)
 
-    def write_batch(self, batch, seqs: list[int], log_ns: int) -> None:
-        """Every message of a ``wire.outputs.OutBatch``, numbered ``seqs``, as its own."""
+    def write_batch(self, batch, seqs: list[int], log_ns: int) -> list[bytes]:
+        """Every message of a ``wire.outputs.OutBatch``, numbered ``seqs``, as its own, at
+        log (and publish) time ``log_ns``; returns their payloads."""
         b = batch
-        self.write_payloads(b.keys, encode_batch(b.kind, b.senders, seqs, b.tick, b.t, b.ttl,
-                                                 b.fields, b.columns), log_ns, seqs)
-
-    def write_payloads(self, keys: tuple[str, ...], payloads: list[bytes], log_ns: int,
-                       seqs: list[int]) -> None:
-        """``write`` of each payload on its key, all at log (and publish) time ``log_ns``."""
+        payloads = encode_batch(b.kind, b.senders, seqs, b.tick, b.t, b.ttl, b.fields,
+                                b.columns)
         channels, channel = self._channels, self.channel
-        ids = [channels.get(key) or channel(key) for key in keys]
+        ids = [channels.get(key) or channel(key) for key in b.keys]
         self.w.add_messages(ids, log_ns, payloads, seqs)
+        return payloads
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
         self.w.add_metadata(name, data)

@@ -135,9 +135,6 @@ class MessageAccounting:
         if msg is None:
             self.undecodable += 1
             return
-        rel = self._rel.get(key)
-        if rel is None:
-            rel = self._rel[key] = relative_key(key)
         if msg.kind == "eos":
             self.first[msg.sender] = int(msg.val.get("first", 0))
             for f, n in msg.val.items():
@@ -146,11 +143,7 @@ class MessageAccounting:
                 elif f.startswith("r:"):
                     self.rejected.setdefault(msg.sender, {})[f[2:]] = int(n)
             return
-        self.sender_of[rel] = msg.sender
-        seqs = self.seqs.get(rel)
-        if seqs is None:
-            seqs = self.seqs[rel] = array("q")
-        seqs.append(msg.seq)
+        self.add_numbers((key,), (msg.sender,), (msg.seq,))
 
     def result(self, faulted: tuple[str, ...] = ()) -> dict[str, Any]:
         recorded: Counter[str] = Counter()

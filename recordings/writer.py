@@ -16,7 +16,6 @@ wrote before stays a readable (recoverable) file.
 
 from __future__ import annotations
 
-import math
 import pickle
 import signal
 import struct
@@ -156,7 +155,7 @@ def serve() -> None:
     """The writer: unframe each batch into the MCAP file and the summarizer until the end,
     finish the file, print the fed summarizer (pickled) on stdout."""
     from recordings.mcapio import McapSink
-    from wire.protocol import columns_pass, decode_or_none, encode, encode_batch
+    from wire.protocol import batch_passes, decode_or_none, encode
 
     die_with_supervisor()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C is the caller's: it closes us
@@ -172,15 +171,12 @@ def serve() -> None:
                 for record in pickle.loads(data):
                     if len(record) == 4:  # the caller's own messages, a batch of them
                         _, b, seqs, log_ns = record
-                        payloads = encode_batch(b.kind, b.senders, seqs, b.tick, b.t, b.ttl,
-                                                b.fields, b.columns)
-                        sink.write_payloads(b.keys, payloads, log_ns, seqs)
+                        payloads = sink.write_batch(b, seqs, log_ns)
                         if add is None:
                             continue
                         # messages that pass decode's checks are what decode would return
-                        if add_columns is not None and 0.0 <= b.t < math.inf and b.ttl > 0 \
-                                and min(seqs, default=0) >= 0 \
-                                and columns_pass(b.kind, b.fields, b.columns):
+                        if add_columns is not None and batch_passes(
+                                b.kind, seqs, b.tick, b.t, b.ttl, b.fields, b.columns):
                             add_columns(b.kind, b.keys, b.senders, seqs, b.tick, b.fields,
                                         b.columns)
                         else:

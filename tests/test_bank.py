@@ -87,6 +87,17 @@ def test_columns_pass_exactly_where_decode_accepts():
             assert columns_pass(kind, fields, tuple([x] for x in row)) == accepted, row
     good = ([1.0], [0.5], [0.0], [0.1])
     assert columns_pass("meas", tuple(KINDS["meas"].fields), good)
+    # and the envelope a batch shares: batch_passes where decode accepts each message
+    from wire.protocol import batch_passes
+
+    fields = tuple(KINDS["meas"].fields)
+    for seq, tick, t, ttl in [(0, 3, 0.06, 0.2), (-1, 3, 0.06, 0.2), (0, -1, 0.06, 0.2),
+                              (0, 3, math.inf, 0.2), (0, 3, -0.5, 0.2), (0, 3, 0.06, 0.0),
+                              (0, 3, 0.06, math.inf), (0, 3, math.nan, 0.2)]:
+        msg = Message("meas", "plant", seq, tick, t, ttl, {f: c[0] for f, c in
+                                                           zip(fields, good, strict=True)})
+        assert batch_passes("meas", [seq], tick, t, ttl, fields, good) == (
+            decode_or_none(encode(msg)) is not None), (seq, tick, t, ttl)
     assert not columns_pass("meas", ("omega", "p_e", "p_m"), good[:3])  # not its fields
     assert not columns_pass("u", ("u",), ([1],))  # an int is not what decode returns
 

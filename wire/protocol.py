@@ -272,7 +272,13 @@ OUTSIDE_WINDOW = "timestamp outside validity window"  # the rejection reason
 
 def stale(msg: Message, now: float) -> bool:
     """Older than its time to live at simulated time ``now`` (s): not to be acted on."""
-    return now - msg.t > msg.ttl + 1e-9
+    return past_lifetime(msg.t, msg.ttl, now)
+
+
+def past_lifetime(t, ttl, now: float):
+    """``stale``'s rule on time stamps and times to live (s): floats, or arrays of them
+    elementwise (a bank of generator agents, agents.bank)."""
+    return now - t > ttl + 1e-9
 
 
 def outside_window(msg: Message, now: float) -> bool:
@@ -426,6 +432,15 @@ def columns_pass(kind: str, fields: tuple[str, ...], columns) -> bool:
         if not all(type(x) is float and lo <= x <= hi and math.isfinite(x) for x in column):
             return False
     return True
+
+
+def batch_passes(kind: str, seqs: list[int], tick: int, t: float, ttl: float,
+                 fields: tuple[str, ...], columns) -> bool:
+    """Whether every message of a batch (one kind and tick, a sequence number and a row of
+    ``columns`` each; wire.outputs.OutBatch) passes ``decode``'s checks, envelope and
+    values, so that decoding each would return it as built."""
+    return (tick >= 0 and min(seqs, default=0) >= 0 and 0.0 <= t < math.inf and ttl > 0
+            and math.isfinite(ttl) and columns_pass(kind, fields, columns))
 
 
 def decode_or_none(data: bytes | Message | None) -> Message | None:
