@@ -77,23 +77,77 @@ _T_INV_T = np.ascontiguousarray(RADAU_T_INV.T)
 _T_T = np.ascontiguousarray(RADAU_T.T)
 _EXTRAPOLATE_T = np.ascontiguousarray(RADAU_EXTRAPOLATE.T)
 
-def sparse_lu(M: sp.spmatrix):
-    """SuperLU factors of a stage matrix gamma/h - J (real or complex).
+def sparse_lu(M: sp.spmatrix, ordering: Ordering | None = None):
+    """SuperLU factors of a stage matrix gamma/h - J (real or complex), as an object with
+    ``solve``.
 
     The plant's stage matrices are structurally symmetric (every coupling of the network goes
     both ways), so a minimum-degree ordering of M + M^T with the diagonal kept as pivot
     (SuperLU's symmetric mode) fills in far less than the default column ordering with
     partial pivoting (ACTIVSg2000: 0.17 M against 0.44 M entries in L + U, solves 3-6 times
     faster). Where a diagonal pivot is zero the default (pivoting) factorisation is used.
+    With ``ordering``, a matrix of the pattern it last saw is factored in that pattern's
+    ordering, permuted once, instead of ordering it anew (a third of a factorisation of
+    ACTIVSg2000's phasor network; the same factors up to rounding).
     """
     import scipy.sparse.linalg as spla  # here: small plants (dense factors) never need it
 
     M = sp.csc_matrix(M)
     try:
-        return spla.splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                         options={"SymmetricMode": True})
+        if ordering is not None and (permuted := ordering.permuted(M)) is not None:
+            return _Permuted(spla.splu(permuted, permc_spec="NATURAL", diag_pivot_thresh=0.0,
+                                       options={"SymmetricMode": True}), ordering.order,
+                             permuted.dtype)
+        lu = spla.splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                       options={"SymmetricMode": True})
     except RuntimeError:  # a zero pivot on the diagonal: factor with row pivoting
         return spla.splu(M)
+    if ordering is not None:
+        ordering.keep(M, lu.perm_c)
+    return lu
+
+
+class Ordering:
+    """The fill-reducing ordering SuperLU found for a sparsity pattern (``sparse_lu``), kept
+    with the map that permutes a matrix of that pattern symmetrically in one gather."""
+
+    def __init__(self) -> None:
+        self.indptr = self.indices = None  # the pattern (CSC)
+        self.order: np.ndarray | None = None  # row and column i of the permuted: order[i]
+        self._gather: np.ndarray | None = None  # the permuted matrix's entries in M.data
+        self._permuted_pattern: tuple[np.ndarray, np.ndarray] | None = None
+
+    def keep(self, M: sp.csc_matrix, perm_c: np.ndarray) -> None:
+        if not M.has_canonical_format:
+            return
+        self.indptr, self.indices = M.indptr.copy(), M.indices.copy()
+        self.order = np.argsort(perm_c)
+        ids = sp.csc_matrix((np.arange(1, M.nnz + 1, dtype=float), M.indices, M.indptr),
+                            shape=M.shape)[self.order][:, self.order].tocsc()
+        ids.sort_indices()
+        self._gather = ids.data.astype(np.int64) - 1
+        self._permuted_pattern = (ids.indices, ids.indptr)
+
+    def permuted(self, M: sp.csc_matrix) -> sp.csc_matrix | None:
+        """P M P^T in the kept ordering, or None if M's pattern is not the one kept."""
+        if (self.indptr is None or not M.has_canonical_format
+                or not np.array_equal(M.indptr, self.indptr)
+                or not np.array_equal(M.indices, self.indices)):
+            return None
+        indices, indptr = self._permuted_pattern
+        return sp.csc_matrix((M.data[self._gather], indices, indptr), shape=M.shape)
+
+
+class _Permuted:
+    """The solve of M y = r from the factors of P M P^T (``Ordering``)."""
+
+    def __init__(self, lu, order: np.ndarray, dtype: np.dtype):
+        self.lu, self.order, self.dtype = lu, order, dtype
+
+    def solve(self, r: np.ndarray) -> np.ndarray:
+        y = np.empty(len(r), np.result_type(r, self.dtype))
+        y[self.order] = self.lu.solve(r[self.order])
+        return y
 
 
 # what a refresh of the factors (Jacobian and both LUs) costs, in simplified-Newton
@@ -134,6 +188,7 @@ class RadauStepper:
         # and (mu/h M - J) y = r (None: LUs of both; plant_sim.phasor eliminates the
         # network's branch currents first)
         self.sparse_solver = sparse_solver
+        self.ordering = Ordering()  # of the stage matrices' pattern (sparse_lu)
         # diagonal of M (None: M = I, an ODE); as a column to scale the stages
         self.mass = None if mass is None else np.asarray(mass, float)[:, None]
         self.dense = dense  # dense inverses (small systems) instead of sparse LU
@@ -193,8 +248,8 @@ class RadauStepper:
         J = sp.csc_matrix(J)
         if self.sparse_solver is not None:
             return self.sparse_solver.pair(J, self.mass[:, 0], RADAU_GAMMA / h, RADAU_MU / h)
-        return (sparse_lu(RADAU_GAMMA / h * M - J).solve,
-                sparse_lu((RADAU_MU / h * M - J).astype(complex)).solve)
+        return (sparse_lu(RADAU_GAMMA / h * M - J, self.ordering).solve,
+                sparse_lu((RADAU_MU / h * M - J).astype(complex), self.ordering).solve)
 
     def step(self, t: float, x: np.ndarray, h: float) -> np.ndarray:
         """One step of size h from (t, x); returns x(t + h).
@@ -370,7 +425,7 @@ class Bdf2Stepper(RadauStepper):
         J = sp.csc_matrix(J)
         if self.sparse_solver is not None:
             return (self.sparse_solver.single(J, self.mass[:, 0], shift),)
-        return (sparse_lu(shift * self._mass_matrix() - J).solve,)
+        return (sparse_lu(shift * self._mass_matrix() - J, self.ordering).solve,)
 
     def end_derivative(self) -> np.ndarray | None:
         """f(x(t + h)) of the last step (its last Newton evaluation, to the tolerance)."""

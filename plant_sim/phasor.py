@@ -158,6 +158,9 @@ class BranchEliminatedSolver:
         self.b = np.concatenate([d, q])
         self.r = differential_states(lay.n, self.b)
         self.n = lay.n
+        from plant_sim.integrate import Ordering
+
+        self.ordering = Ordering()  # of the reduced system's pattern (sparse_lu)
 
     def __call__(self, K, dtype=float):
         """The solve of K y = r for one matrix K."""
@@ -216,7 +219,7 @@ class BranchEliminatedSolver:
         """The solve of K y = r from K's elimination (plus ``shift`` on the reduced system)."""
         from plant_sim.integrate import sparse_lu
 
-        lu = sparse_lu((red if shift is None else red + shift).tocsc())
+        lu = sparse_lu((red if shift is None else red + shift).tocsc(), self.ordering)
         b, r = self.b, self.r
 
         def solve(rhs_: np.ndarray) -> np.ndarray:

@@ -24,7 +24,7 @@ from recordings.mcapwrite import ChunkedWriter
 from wire.protocol import KINDS, encode, encode_batch, json_schema
 
 PROFILE = "eagc"
-CHUNK_SIZE = 256 * 1024
+CHUNK_SIZE = 1024 * 1024
 MAGIC = b"\x89MCAP0\r\n"
 
 

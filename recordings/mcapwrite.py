@@ -16,6 +16,7 @@ from __future__ import annotations
 import struct
 import zlib
 from array import array
+from itertools import accumulate, chain
 from typing import BinaryIO
 
 import zstandard
@@ -26,7 +27,6 @@ from mcap.records import (
     AttachmentIndex,
     Channel,
     Chunk,
-    ChunkIndex,
     DataEnd,
     Footer,
     Header,
@@ -41,6 +41,24 @@ MAGIC = b"\x89MCAP0\r\n"
 # opcode, record length, channel id, sequence, log time, publish time (then the payload)
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")
 _MESSAGE_FIXED = _MESSAGE_HEAD.size - 9  # the record's length without its payload
+# opcode, record length, channel id, byte length of the (log time, offset) pairs
+_INDEX_HEAD = struct.Struct("<BQHI")
+# a chunk index: message start and end time, chunk start offset and length, byte length of
+# the (channel id, message index offset) entries; after them: message index length,
+# compression (a length-prefixed string), compressed and uncompressed size
+_OFFSET_ENTRY = struct.Struct("<HQ")
+_CHUNK_INDEX_TIMES = struct.Struct("<QQQQI")
+_CHUNK_INDEX_SIZES = struct.Struct("<QI4sQQ")
+
+
+class _Packed:
+    """A record already packed, written into the summary as the library's records are."""
+
+    def __init__(self, data: bytes):
+        self.data = data
+
+    def write(self, stream: RecordBuilder) -> None:
+        stream.write(self.data)
 
 
 class ChunkedWriter:
@@ -53,7 +71,7 @@ class ChunkedWriter:
         self._pos = 0  # bytes written to the stream
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, Channel] = {}
-        self._chunk_indexes: list[ChunkIndex] = []
+        self._chunk_indexes: list[_Packed] = []
         self._metadata_indexes: list[MetadataIndex] = []
         self._attachment_indexes: list[AttachmentIndex] = []
         self._counts: dict[int, int] = {}
@@ -113,29 +131,36 @@ class ChunkedWriter:
                      publish_time: int | None = None) -> None:
         """Message records of one log (and publish) time into the chunk in progress, in
         order; a new chunk is begun wherever one message fills it."""
-        head, fixed, opcode = _MESSAGE_HEAD, _MESSAGE_FIXED, Opcode.MESSAGE
-        head_size, limit = _MESSAGE_HEAD.size, self._chunk_size
+        head, fixed, opcode = _MESSAGE_HEAD.pack, _MESSAGE_FIXED, Opcode.MESSAGE
         published = log_time if publish_time is None else publish_time
-        for cid, data, seq in zip(channel_ids, datas, sequences, strict=True):
-            parts, offset = self._parts, self._size
-            parts.append(head.pack(opcode, fixed + len(data), cid, seq, log_time, published))
-            parts.append(data)
-            self._size = offset + head_size + len(data)
-            idx = self._index.get(cid)
-            if idx is None:
-                idx = self._index[cid] = array("Q")
-            idx.append(log_time)
-            idx.append(offset)
-            self._counts[cid] += 1
-            if self._chunk_messages == 0:
-                self._chunk_start = self._chunk_end = log_time
-            elif log_time < self._chunk_start:
-                self._chunk_start = log_time
-            elif log_time > self._chunk_end:
-                self._chunk_end = log_time
-            self._chunk_messages += 1
-            if self._size > limit:
-                self._finish_chunk()
+        sizes = [_MESSAGE_HEAD.size + len(data) for data in datas]
+        if self._size + sum(sizes) - sizes[-1] > self._chunk_size:  # a chunk fills inside
+            for cid, data, seq in zip(channel_ids, datas, sequences, strict=True):
+                self.add_messages((cid,), log_time, (data,), (seq,), published)
+            return
+        # the common case, all into this chunk (only the last may fill it): heads packed and
+        # offsets summed in bulk, each message's (log time, offset) under its channel
+        self._parts.extend(chain.from_iterable(zip(
+            [head(opcode, fixed + len(data), cid, seq, log_time, published)
+             for cid, data, seq in zip(channel_ids, datas, sequences, strict=True)], datas,
+            strict=True)))
+        index = self._index
+        for cid, offset in zip(channel_ids, accumulate(sizes[:-1], initial=self._size),
+                               strict=True):
+            pairs = index.get(cid)
+            if pairs is None:
+                pairs = index[cid] = array("Q")
+            pairs.append(log_time)
+            pairs.append(offset)
+        self._size += sum(sizes)
+        if self._chunk_messages == 0:
+            self._chunk_start = self._chunk_end = log_time
+        else:
+            self._chunk_start = min(self._chunk_start, log_time)
+            self._chunk_end = max(self._chunk_end, log_time)
+        self._chunk_messages += len(sizes)
+        if self._size > self._chunk_size:
+            self._finish_chunk()
 
     def _finish_chunk(self) -> None:
         """Compress and write the chunk in progress and its message indexes (a chunk without
@@ -151,21 +176,27 @@ class ChunkedWriter:
         start = self._pos
         self._write(rec)
         index_start = self._pos
-        offsets: dict[int, int] = {}
+        offsets = []  # the chunk index's (channel, offset of its message index) entries
         pieces = []
         at = index_start
+        counts = self._counts
+        index_head, entry, opcode = _INDEX_HEAD.pack, _OFFSET_ENTRY.pack, Opcode.MESSAGE_INDEX
         for cid, pairs in self._index.items():  # message index: channel, byte length, pairs
-            body = struct.pack("<HI", cid, 8 * len(pairs)) + pairs.tobytes()
-            piece = struct.pack("<BQ", Opcode.MESSAGE_INDEX, len(body)) + body
-            offsets[cid] = at
+            n = len(pairs)
+            counts[cid] += n >> 1
+            piece = index_head(opcode, 6 + 8 * n, cid, 8 * n) + pairs.tobytes()
+            offsets.append(entry(cid, at))
             at += len(piece)
             pieces.append(piece)
         self._write(b"".join(pieces))
-        self._chunk_indexes.append(ChunkIndex(
-            message_start_time=self._chunk_start, message_end_time=self._chunk_end,
-            chunk_start_offset=start, chunk_length=len(rec), message_index_offsets=offsets,
-            message_index_length=at - index_start, compression="zstd",
-            compressed_size=len(packed), uncompressed_size=len(data)))
+        # the chunk index packed here (the library's ChunkIndex record, field by field, cost
+        # ~1 us an entry: a chunk of a 2000-bus run has an entry for each of ~1200 channels)
+        body = b"".join([_CHUNK_INDEX_TIMES.pack(self._chunk_start, self._chunk_end, start,
+                                                 len(rec), 10 * len(offsets)),
+                         *offsets, _CHUNK_INDEX_SIZES.pack(at - index_start, 4, b"zstd",
+                                                           len(packed), len(data))])
+        self._chunk_indexes.append(_Packed(struct.pack("<BQ", Opcode.CHUNK_INDEX, len(body))
+                                           + body))
         if self._n_messages == 0:
             self._start, self._end = self._chunk_start, self._chunk_end
         else:

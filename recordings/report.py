@@ -116,20 +116,27 @@ class MessageAccounting:
         self.seqs: dict[str, array] = {}  # per channel, the sequence numbers recorded
         self.undecodable = 0
         self._rel: dict[str, str] = {}
+        self._batch_seqs: dict[tuple[str, ...], tuple[list, list]] = {}  # add_numbers' channels
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k != "_batch_seqs"}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state, _batch_seqs={})
 
     def add_numbers(self, keys: tuple[str, ...], senders: tuple[str, ...],
                     seqs: list[int]) -> None:
         """``add`` of data messages (not eos) known by key, sender and sequence number."""
-        rels, sender_of, all_seqs = self._rel, self.sender_of, self.seqs
-        for key, sender, seq in zip(keys, senders, seqs, strict=True):
-            rel = rels.get(key)
-            if rel is None:
-                rel = rels[key] = relative_key(key)
-            sender_of[rel] = sender
-            numbers = all_seqs.get(rel)
-            if numbers is None:
-                numbers = all_seqs[rel] = array("q")
-            numbers.append(seq)
+        found = self._batch_seqs.get(keys)
+        if found is None:  # the channels of a batch's keys, once per set of keys
+            rels = [self._rel.get(key) or self._rel.setdefault(key, relative_key(key))
+                    for key in keys]
+            found = self._batch_seqs[keys] = (rels, [
+                self.seqs.get(rel) or self.seqs.setdefault(rel, array("q")) for rel in rels])
+        rels, numbers = found
+        self.sender_of.update(zip(rels, senders, strict=True))
+        for channel, seq in zip(numbers, seqs, strict=True):
+            channel.append(seq)
 
     def add(self, key: str, msg: Message | None) -> None:
         if msg is None:

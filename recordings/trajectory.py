@@ -51,6 +51,7 @@ class TrajectoryBuilder:
         self._grid = (array("q"), array("d"))
         # key -> (layer, id, kind, the value names taken, or None: not taken)
         self._parts: dict[str, tuple[str, str, str, tuple[str, ...] | None]] = {}
+        self._batch_rows: dict[tuple[str, ...], list] = {}  # add_columns' rows, per keys
 
     def add(self, key: str, msg: Message | None) -> None:
         if msg is None:
@@ -80,18 +81,34 @@ class TrajectoryBuilder:
         take = _TAKE.get(kind)
         if take is None:  # a kind the arrays take nothing of
             return
+        targets = self._batch_rows.get(keys)
+        if targets is None:  # the rows of a batch's keys, once per set of keys
+            targets = self._batch_rows[keys] = self._rows_of(keys)
         picked = [columns[fields.index(f)] for f in take]
-        rows, parts_of = self._rows, self._parts
+        if len(targets) < len(keys):  # some keys the arrays take nothing of
+            picked = [[col[i] for i, _ in targets] for col in picked]
+        for (_, (ticks, values)), *row in zip(targets, *picked, strict=True):
+            ticks.append(tick)
+            values.extend(row)
+
+    def _rows_of(self, keys: tuple[str, ...]) -> list[tuple[int, tuple[array, array]]]:
+        """(position, row) of each of ``keys`` whose values the arrays take."""
+        out = []
         for i, key in enumerate(keys):
-            if key not in parts_of:
-                parts_of[key] = self._parts_of(key)
-            if parts_of[key][3] is None:
-                continue
-            row = rows.get(key)
-            if row is None:
-                row = rows[key] = (array("q"), array("d"))
-            row[0].append(tick)
-            row[1].extend([col[i] for col in picked])
+            if key not in self._parts:
+                self._parts[key] = self._parts_of(key)
+            if self._parts[key][3] is not None:
+                row = self._rows.get(key)
+                if row is None:
+                    row = self._rows[key] = (array("q"), array("d"))
+                out.append((i, row))
+        return out
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k != "_batch_rows"}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state, _batch_rows={})
 
     def _parts_of(self, key: str) -> tuple[str, str, str, tuple[str, ...] | None]:
         chunks = key.split("/")

@@ -7,7 +7,13 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from plant_sim.integrate import RADAU_GAMMA, RADAU_MU, REFRESH_COST_ITERATIONS, sparse_lu
+from plant_sim.integrate import (
+    RADAU_GAMMA,
+    RADAU_MU,
+    REFRESH_COST_ITERATIONS,
+    Ordering,
+    sparse_lu,
+)
 from plant_sim.simulator import PlantSimulator
 from topology import load_case
 
@@ -32,6 +38,29 @@ def test_symmetric_mode_factors_solve_the_stage_systems():
         scale = np.abs(ref).max()
         assert np.abs(x - ref).max() <= 1e-10 * scale
         assert np.abs(M @ x - b).max() <= 1e-9 * np.abs(b).max() * abs(M).max()
+
+
+def test_a_kept_ordering_factors_the_same_pattern_alike():
+    """ieee39's stage matrices: a matrix of the pattern an Ordering kept is factored in that
+    ordering (no new one), real and complex, and solves as a fresh factorisation does to
+    rounding; a matrix of another pattern is ordered anew."""
+    _, real, cplx = _stage_matrices("ieee39")
+    ordering = Ordering()
+    first = sparse_lu(real, ordering)
+    assert ordering.order is not None and sorted(ordering.order) == list(range(real.shape[0]))
+    rng = np.random.default_rng(2)
+    for M in (real, (2.0 * real).tocsc(), cplx.tocsc()):
+        b = rng.standard_normal(M.shape[0]).astype(M.dtype)
+        lu = sparse_lu(M, ordering)
+        assert lu is not first and hasattr(lu, "order")  # the kept ordering, permuted
+        ref = spla.spsolve(M.tocsc(), b)
+        assert np.abs(lu.solve(b) - ref).max() <= 1e-12 * np.abs(ref).max()
+        assert np.abs(lu.solve(b) - sparse_lu(M).solve(b)).max() <= 1e-12 * np.abs(ref).max()
+    other = (real + sp.diags(np.ones(real.shape[0] - 1), 1)).tocsc()  # a new pattern
+    kept = ordering.order.copy()
+    lu = sparse_lu(other, ordering)
+    assert not hasattr(lu, "order") and ordering.permuted(real) is None
+    assert np.array_equal(ordering.indptr, other.indptr) and len(kept) == len(ordering.order)
 
 
 def test_zero_diagonal_falls_back_to_pivoting():

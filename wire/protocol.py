@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import msgpack
+import numpy as np
 
 SCHEMA_VERSION = 3  # 3: zc carries the unit's limit flag; 2: grid carries every area's
 # tie-line values, tie only at area ticks
@@ -403,23 +404,33 @@ def encode_batch(kind: str, senders: tuple[str, ...], seqs: list[int], tick: int
     val_head, names_cb = _value_heads(fields)
     shared = b"".join([_TICK, _uint(int(tick)), _T, _FLOAT.pack(0xCB, float(t)), _TTL,
                        _FLOAT.pack(0xCB, float(ttl)), val_head])
-    values = _values_struct(names_cb)
+    # every message's values (each name, 0xcb, its float64) packed at once: one record per
+    # message of a structured array (big-endian doubles, as msgpack writes them)
+    layout = _values_layout(names_cb)
+    block = np.empty(len(seqs), layout)
+    for i, (name, column) in enumerate(zip(names_cb, columns, strict=True)):
+        block[f"n{i}"] = name
+        block[f"x{i}"] = column
+    values, size = block.tobytes(), layout.itemsize
+    heads: dict[str, bytes] = {}
     out = []
-    for sender, seq, *row in zip(senders, seqs, *columns, strict=True):
+    for i, (sender, seq) in enumerate(zip(senders, seqs, strict=True)):
         if seq < 0:
             out.append(encode(Message(kind, sender, seq, tick, t, ttl,
-                                      dict(zip(fields, row, strict=True)))))
+                                      {f: c[i] for f, c in zip(fields, columns, strict=True)})))
             continue
-        named = [x for pair in zip(names_cb, map(float, row), strict=True) for x in pair]
-        out.append(b"".join([_envelope_head(kind, sender), _uint(seq), shared,
-                             values.pack(*named)]))
+        head = heads.get(sender)
+        if head is None:
+            head = heads[sender] = _envelope_head(kind, sender)
+        out.append(b"".join((head, _uint(seq), shared, values[i * size:(i + 1) * size])))
     return out
 
 
 @functools.lru_cache(maxsize=64)
-def _values_struct(names_cb: tuple[bytes, ...]) -> struct.Struct:
-    """Each value's name (and 0xcb) then its float64, packed in one call."""
-    return struct.Struct(">" + "".join(f"{len(n)}sd" for n in names_cb))
+def _values_layout(names_cb: tuple[bytes, ...]) -> np.dtype:
+    """Each value's name (and 0xcb) then its float64 (big-endian), unpadded."""
+    return np.dtype([item for i, n in enumerate(names_cb)
+                     for item in ((f"n{i}", f"S{len(n)}"), (f"x{i}", ">f8"))])
 
 
 def columns_pass(kind: str, fields: tuple[str, ...], columns) -> bool:
@@ -429,9 +440,16 @@ def columns_pass(kind: str, fields: tuple[str, ...], columns) -> bool:
     if fields != tuple(KINDS[kind].fields):
         return False
     for (_, lo, hi), column in zip(_VALUE_CHECKS[kind], columns, strict=True):
-        if not all(type(x) is float and lo <= x <= hi and math.isfinite(x) for x in column):
+        # at C speed: only floats; their sum finite (no NaN or infinity among them, the
+        # bounds being far below overflow), so min and max compare them all
+        if column and (set(map(type, column)) != _FLOAT_ONLY
+                       or not math.isfinite(sum(column))
+                       or min(column) < lo or max(column) > hi):
             return False
     return True
+
+
+_FLOAT_ONLY = {float}
 
 
 def batch_passes(kind: str, seqs: list[int], tick: int, t: float, ttl: float,
