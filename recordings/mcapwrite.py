@@ -16,9 +16,11 @@ from __future__ import annotations
 import struct
 import zlib
 from array import array
-from itertools import accumulate, chain
+from bisect import bisect_right
+from itertools import accumulate, chain, repeat
 from typing import BinaryIO
 
+import numpy as np
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
@@ -84,7 +86,8 @@ class ChunkedWriter:
     def _new_chunk(self) -> None:
         self._parts: list[bytes] = []
         self._size = 0
-        self._index: dict[int, array] = {}
+        self._cids = array("H")  # each message's channel, in order
+        self._pairs = array("Q")  # and its (log time, offset in the chunk)
         self._chunk_messages = 0
         self._chunk_start = self._chunk_end = 0
 
@@ -124,41 +127,55 @@ class ChunkedWriter:
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                     sequence: int = 0) -> None:
-        """One message record into the chunk in progress (the hot path)."""
-        self.add_messages((channel_id,), log_time, (data,), (sequence,), publish_time)
+        """One message record into the chunk in progress (the hot path of a recorder)."""
+        self._parts.append(_MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data),
+                                              channel_id, sequence, log_time, publish_time))
+        self._parts.append(data)
+        self._cids.append(channel_id)
+        self._pairs.append(log_time)
+        self._pairs.append(self._size)
+        self._size += _MESSAGE_HEAD.size + len(data)
+        self._booked(1, log_time)
 
     def add_messages(self, channel_ids, log_time: int, datas, sequences,
                      publish_time: int | None = None) -> None:
         """Message records of one log (and publish) time into the chunk in progress, in
-        order; a new chunk is begun wherever one message fills it."""
-        head, fixed, opcode = _MESSAGE_HEAD.pack, _MESSAGE_FIXED, Opcode.MESSAGE
+        order; a new chunk is begun after the message that fills one."""
         published = log_time if publish_time is None else publish_time
         sizes = [_MESSAGE_HEAD.size + len(data) for data in datas]
-        if self._size + sum(sizes) - sizes[-1] > self._chunk_size:  # a chunk fills inside
-            for cid, data, seq in zip(channel_ids, datas, sequences, strict=True):
-                self.add_messages((cid,), log_time, (data,), (seq,), published)
-            return
-        # the common case, all into this chunk (only the last may fill it): heads packed and
-        # offsets summed in bulk, each message's (log time, offset) under its channel
+        ends = list(accumulate(sizes))
+        done, n = 0, len(sizes)
+        while done < n:  # the messages up to the one that fills the chunk, at once
+            before = ends[done - 1] if done else 0
+            last = min(bisect_right(ends, before + self._chunk_size - self._size, done), n - 1)
+            self._add_run(channel_ids[done:last + 1], log_time, datas[done:last + 1],
+                          sequences[done:last + 1], published, sizes[done:last + 1])
+            done = last + 1
+
+    def _add_run(self, channel_ids, log_time: int, datas, sequences, published: int,
+                 sizes: list[int]) -> None:
+        """Messages of which only the last may fill the chunk: heads packed and offsets summed
+        in bulk, each message's channel and (log time, offset) kept for the chunk's index."""
+        head, fixed, opcode = _MESSAGE_HEAD.pack, _MESSAGE_FIXED, Opcode.MESSAGE
         self._parts.extend(chain.from_iterable(zip(
             [head(opcode, fixed + len(data), cid, seq, log_time, published)
              for cid, data, seq in zip(channel_ids, datas, sequences, strict=True)], datas,
             strict=True)))
-        index = self._index
-        for cid, offset in zip(channel_ids, accumulate(sizes[:-1], initial=self._size),
-                               strict=True):
-            pairs = index.get(cid)
-            if pairs is None:
-                pairs = index[cid] = array("Q")
-            pairs.append(log_time)
-            pairs.append(offset)
+        self._cids.extend(channel_ids)  # grouped by channel when the chunk is finished
+        self._pairs.extend(chain.from_iterable(zip(
+            repeat(log_time, len(sizes)), accumulate(sizes[:-1], initial=self._size),
+            strict=True)))
         self._size += sum(sizes)
+        self._booked(len(sizes), log_time)
+
+    def _booked(self, n: int, log_time: int) -> None:
+        """n messages of ``log_time`` are in the chunk: its time range, and its end once full."""
         if self._chunk_messages == 0:
             self._chunk_start = self._chunk_end = log_time
         else:
             self._chunk_start = min(self._chunk_start, log_time)
             self._chunk_end = max(self._chunk_end, log_time)
-        self._chunk_messages += len(sizes)
+        self._chunk_messages += n
         if self._size > self._chunk_size:
             self._finish_chunk()
 
@@ -181,10 +198,18 @@ class ChunkedWriter:
         at = index_start
         counts = self._counts
         index_head, entry, opcode = _INDEX_HEAD.pack, _OFFSET_ENTRY.pack, Opcode.MESSAGE_INDEX
-        for cid, pairs in self._index.items():  # message index: channel, byte length, pairs
-            n = len(pairs)
-            counts[cid] += n >> 1
-            piece = index_head(opcode, 6 + 8 * n, cid, 8 * n) + pairs.tobytes()
+        # the messages' (log time, offset) pairs grouped by channel (in message order within
+        # one), the channels in the order they first appear in the chunk
+        cids = np.frombuffer(self._cids, np.uint16)
+        by_channel = np.argsort(cids, kind="stable")
+        grouped = np.frombuffer(self._pairs, np.uint64).reshape(-1, 2)[by_channel]
+        channels, first, n_of = np.unique(cids, return_index=True, return_counts=True)
+        ends = np.cumsum(n_of)
+        for i in np.argsort(first).tolist():  # message index: channel, byte length, pairs
+            cid, n = int(channels[i]), int(n_of[i])
+            counts[cid] += n
+            piece = (index_head(opcode, 6 + 16 * n, cid, 16 * n)
+                     + grouped[ends[i] - n:ends[i]].tobytes())
             offsets.append(entry(cid, at))
             at += len(piece)
             pieces.append(piece)

@@ -461,6 +461,19 @@ def batch_passes(kind: str, seqs: list[int], tick: int, t: float, ttl: float,
             and math.isfinite(ttl) and columns_pass(kind, fields, columns))
 
 
+def message_passes(msg: Message) -> bool:
+    """Whether ``decode(encode(msg))`` returns ``msg`` itself: a data message of the current
+    schema whose envelope and values pass decode's checks, each value a float, in its kind's
+    field order (a process checks so the messages it built itself without decoding them)."""
+    if type(msg.t) is not float or type(msg.ttl) is not float or type(msg.seq) is not int \
+            or type(msg.tick) is not int or msg.kind not in _FIELD_ORDER:
+        return False
+    fields = tuple(msg.val)
+    return (msg.kind not in _MEMBER_FIELD and fields == _FIELD_ORDER[msg.kind]
+            and batch_passes(msg.kind, [msg.seq], msg.tick, msg.t, msg.ttl, fields,
+                             tuple([x] for x in msg.val.values())))
+
+
 def decode_or_none(data: bytes | Message | None) -> Message | None:
     """The message of a payload, or None if it is not a valid one (a Message passes as is)."""
     if data is None or isinstance(data, Message):
