@@ -49,6 +49,7 @@ _INDEX_HEAD = struct.Struct("<BQHI")
 # the (channel id, message index offset) entries; after them: message index length,
 # compression (a length-prefixed string), compressed and uncompressed size
 _OFFSET_ENTRY = struct.Struct("<HQ")
+_BULK_FROM = 16  # messages of one call from which add_messages packs them in bulk
 _CHUNK_INDEX_TIMES = struct.Struct("<QQQQI")
 _CHUNK_INDEX_SIZES = struct.Struct("<QI4sQQ")
 
@@ -142,9 +143,16 @@ class ChunkedWriter:
         """Message records of one log (and publish) time into the chunk in progress, in
         order; a new chunk is begun after the message that fills one."""
         published = log_time if publish_time is None else publish_time
+        if len(datas) < _BULK_FROM:  # a few: one at a time costs less than the set-up below
+            for cid, data, seq in zip(channel_ids, datas, sequences, strict=True):
+                self.add_message(cid, log_time, data, published, seq)
+            return
         sizes = [_MESSAGE_HEAD.size + len(data) for data in datas]
         ends = list(accumulate(sizes))
         done, n = 0, len(sizes)
+        if n and self._size + ends[-1] - sizes[-1] <= self._chunk_size:  # the common case
+            self._add_run(channel_ids, log_time, datas, sequences, published, sizes)
+            return
         while done < n:  # the messages up to the one that fills the chunk, at once
             before = ends[done - 1] if done else 0
             last = min(bisect_right(ends, before + self._chunk_size - self._size, done), n - 1)

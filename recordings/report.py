@@ -127,6 +127,9 @@ class MessageAccounting:
     def add_numbers(self, keys: tuple[str, ...], senders: tuple[str, ...],
                     seqs: list[int]) -> None:
         """``add`` of data messages (not eos) known by key, sender and sequence number."""
+        if len(keys) == 1:  # one message (a recorder's): no batch to look up
+            self._add_number(keys[0], senders[0], seqs[0])
+            return
         found = self._batch_seqs.get(keys)
         if found is None:  # the channels of a batch's keys, once per set of keys
             rels = [self._rel.get(key) or self._rel.setdefault(key, relative_key(key))
@@ -137,6 +140,16 @@ class MessageAccounting:
         self.sender_of.update(zip(rels, senders, strict=True))
         for channel, seq in zip(numbers, seqs, strict=True):
             channel.append(seq)
+
+    def _add_number(self, key: str, sender: str, seq: int) -> None:
+        rel = self._rel.get(key)
+        if rel is None:
+            rel = self._rel[key] = relative_key(key)
+        self.sender_of[rel] = sender
+        numbers = self.seqs.get(rel)
+        if numbers is None:
+            numbers = self.seqs[rel] = array("q")
+        numbers.append(seq)
 
     def add(self, key: str, msg: Message | None) -> None:
         if msg is None:
@@ -150,7 +163,7 @@ class MessageAccounting:
                 elif f.startswith("r:"):
                     self.rejected.setdefault(msg.sender, {})[f[2:]] = int(n)
             return
-        self.add_numbers((key,), (msg.sender,), (msg.seq,))
+        self._add_number(key, msg.sender, msg.seq)
 
     def result(self, faulted: tuple[str, ...] = ()) -> dict[str, Any]:
         recorded: Counter[str] = Counter()

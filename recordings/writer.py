@@ -155,7 +155,7 @@ def serve() -> None:
     """The writer: unframe each batch into the MCAP file and the summarizer until the end,
     finish the file, print the fed summarizer (pickled) on stdout."""
     from recordings.mcapio import McapSink
-    from wire.protocol import batch_passes, decode_or_none, encode, message_passes
+    from wire.protocol import batch_passes, decode_or_none, encode
 
     die_with_supervisor()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C is the caller's: it closes us
@@ -185,11 +185,10 @@ def serve() -> None:
                         continue
                     if len(record) == 3:  # the caller's own message: encoded here
                         key, fields, log_ns = record
-                        msg = Message(*fields)
-                        payload = encode(msg)
+                        payload = encode(Message(*fields))
                         sink.write(key, payload, log_ns, log_ns, fields[2])
-                        if add is not None:  # one that passes decode's checks is as decoded
-                            add(key, msg if message_passes(msg) else decode_or_none(payload))
+                        if add is not None:
+                            add(key, decode_or_none(payload))
                         continue
                     key, payload, log_ns, pub_ns, seq = record  # a payload as sent
                     sink.write(key, payload, log_ns, pub_ns, seq)

@@ -13,12 +13,10 @@ from wire.protocol import (
     Message,
     MessageError,
     decode,
-    decode_or_none,
     encode,
     expected_sender,
     json_schema,
     key,
-    message_passes,
     run_prefix,
 )
 
@@ -39,40 +37,6 @@ def test_round_trip_is_exact(msg):
     data = encode(msg)
     assert decode(data) == msg
     assert encode(decode(data)) == data  # bytes are canonical
-
-
-anything = st.one_of(st.floats(width=64), st.integers(-3, 3), st.booleans())
-
-
-@st.composite
-def built_messages(draw):
-    """Messages a process might build: valid ones, and ones with a bad value or envelope."""
-    msg = draw(messages())
-    bad = draw(st.sampled_from(["none", "value", "t", "ttl", "seq", "order", "extra"]))
-    val = dict(msg.val)
-    if bad == "value":
-        val[next(iter(val))] = draw(anything)
-    elif bad == "order" and len(val) > 1:
-        val = dict(reversed(list(val.items())))
-    elif bad == "extra":
-        val["w"] = 1.0
-    return msg._replace(
-        val=val, t=draw(anything) if bad == "t" else msg.t,
-        ttl=draw(anything) if bad == "ttl" else msg.ttl,
-        seq=draw(st.integers(-2, 2)) if bad == "seq" else msg.seq)
-
-
-@given(built_messages())
-def test_a_message_passes_only_where_it_decodes_to_itself(msg):
-    """The writer adds a message of its caller's that passes (wire.protocol.message_passes)
-    to the summary without decoding it: it must be exactly what decoding would give."""
-    if message_passes(msg):
-        assert decode(encode(msg)) == msg
-        assert all(type(x) is float for x in decode(encode(msg)).val.values())
-    elif msg.kind not in ("eos", "grid") and tuple(msg.val) == tuple(KINDS[msg.kind].fields) \
-            and all(type(x) is float for x in msg.val.values()) and type(msg.t) is float \
-            and type(msg.ttl) is float:
-        assert decode_or_none(encode(msg)) is None  # refused only where decode refuses
 
 
 @given(st.binary(max_size=300))

@@ -221,7 +221,13 @@ def test_ctrl_c_during_simulate_finishes_the_file_and_leaves_no_writer(tmp_path)
 
 def test_add_messages_writes_what_add_message_of_each_writes():
     """A group of messages at one log time (a batch of many units) against one call each:
-    the same file, byte for byte, chunk boundaries included."""
+    the same file, byte for byte, chunk boundaries included (inside groups too), for small
+    groups (written one at a time) and large ones (packed in bulk)."""
+    for n_units in (7, 40):
+        _grouped_against_single(n_units)
+
+
+def _grouped_against_single(n_units: int) -> None:
     files = []
     for grouped in (False, True):
         buf = io.BytesIO()
@@ -229,7 +235,7 @@ def test_add_messages_writes_what_add_message_of_each_writes():
         w.start(profile="eagc", library="test")
         sid = w.register_schema("eagc.u", "jsonschema", b"{}")
         chans = [w.register_channel(f"eagc/t/gen/G{i}/u", "msgpack", sid, {"kind": "u"})
-                 for i in range(7)]
+                 for i in range(n_units)]
         rng = np.random.default_rng(4)
         for k in range(300):
             datas = [rng.bytes(int(rng.integers(1, 90))) for _ in chans]

@@ -404,6 +404,18 @@ def encode_batch(kind: str, senders: tuple[str, ...], seqs: list[int], tick: int
     val_head, names_cb = _value_heads(fields)
     shared = b"".join([_TICK, _uint(int(tick)), _T, _FLOAT.pack(0xCB, float(t)), _TTL,
                        _FLOAT.pack(0xCB, float(ttl)), val_head])
+    if len(seqs) < _BULK_FROM:  # a few messages: their values packed one message at a time
+        values_of = _values_struct(names_cb).pack
+        out = []
+        for sender, seq, *row in zip(senders, seqs, *columns, strict=True):
+            if seq < 0:
+                out.append(encode(Message(kind, sender, seq, tick, t, ttl,
+                                          dict(zip(fields, row, strict=True)))))
+                continue
+            named = [x for pair in zip(names_cb, map(float, row), strict=True) for x in pair]
+            out.append(b"".join([_envelope_head(kind, sender), _uint(seq), shared,
+                                 values_of(*named)]))
+        return out
     # every message's values (each name, 0xcb, its float64) packed at once: one record per
     # message of a structured array (big-endian doubles, as msgpack writes them)
     layout = _values_layout(names_cb)
@@ -424,6 +436,15 @@ def encode_batch(kind: str, senders: tuple[str, ...], seqs: list[int], tick: int
             head = heads[sender] = _envelope_head(kind, sender)
         out.append(b"".join((head, _uint(seq), shared, values[i * size:(i + 1) * size])))
     return out
+
+
+_BULK_FROM = 24  # messages in a batch from which a structured array packs faster
+
+
+@functools.lru_cache(maxsize=64)
+def _values_struct(names_cb: tuple[bytes, ...]) -> struct.Struct:
+    """Each value's name (and 0xcb) then its float64, packed in one call."""
+    return struct.Struct(">" + "".join(f"{len(n)}sd" for n in names_cb))
 
 
 @functools.lru_cache(maxsize=64)
@@ -459,19 +480,6 @@ def batch_passes(kind: str, seqs: list[int], tick: int, t: float, ttl: float,
     values, so that decoding each would return it as built."""
     return (tick >= 0 and min(seqs, default=0) >= 0 and 0.0 <= t < math.inf and ttl > 0
             and math.isfinite(ttl) and columns_pass(kind, fields, columns))
-
-
-def message_passes(msg: Message) -> bool:
-    """Whether ``decode(encode(msg))`` returns ``msg`` itself: a data message of the current
-    schema whose envelope and values pass decode's checks, each value a float, in its kind's
-    field order (a process checks so the messages it built itself without decoding them)."""
-    if type(msg.t) is not float or type(msg.ttl) is not float or type(msg.seq) is not int \
-            or type(msg.tick) is not int or msg.kind not in _FIELD_ORDER:
-        return False
-    fields = tuple(msg.val)
-    return (msg.kind not in _MEMBER_FIELD and fields == _FIELD_ORDER[msg.kind]
-            and batch_passes(msg.kind, [msg.seq], msg.tick, msg.t, msg.ttl, fields,
-                             tuple([x] for x in msg.val.values())))
 
 
 def decode_or_none(data: bytes | Message | None) -> Message | None:
