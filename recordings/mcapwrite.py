@@ -150,10 +150,7 @@ class ChunkedWriter:
         sizes = [_MESSAGE_HEAD.size + len(data) for data in datas]
         ends = list(accumulate(sizes))
         done, n = 0, len(sizes)
-        if n and self._size + ends[-1] - sizes[-1] <= self._chunk_size:  # the common case
-            self._add_run(channel_ids, log_time, datas, sequences, published, sizes)
-            return
-        while done < n:  # the messages up to the one that fills the chunk, at once
+        while done < n:  # the messages up to the one that fills the chunk (or all), at once
             before = ends[done - 1] if done else 0
             last = min(bisect_right(ends, before + self._chunk_size - self._size, done), n - 1)
             self._add_run(channel_ids[done:last + 1], log_time, datas[done:last + 1],

@@ -132,24 +132,28 @@ class MessageAccounting:
             return
         found = self._batch_seqs.get(keys)
         if found is None:  # the channels of a batch's keys, once per set of keys
-            rels = [self._rel.get(key) or self._rel.setdefault(key, relative_key(key))
-                    for key in keys]
-            found = self._batch_seqs[keys] = (rels, [
-                self.seqs.get(rel) or self.seqs.setdefault(rel, array("q")) for rel in rels])
+            rels, numbers = zip(*map(self._channel, keys), strict=True)
+            found = self._batch_seqs[keys] = (list(rels), list(numbers))
         rels, numbers = found
         self.sender_of.update(zip(rels, senders, strict=True))
         for channel, seq in zip(numbers, seqs, strict=True):
             channel.append(seq)
 
     def _add_number(self, key: str, sender: str, seq: int) -> None:
+        rel, numbers = self._channel(key)
+        self.sender_of[rel] = sender
+        numbers.append(seq)
+
+    def _channel(self, key: str) -> tuple[str, array]:
+        """The channel of ``key`` (its key without the run prefix) and the sequence numbers
+        recorded on it (made on first use)."""
         rel = self._rel.get(key)
         if rel is None:
             rel = self._rel[key] = relative_key(key)
-        self.sender_of[rel] = sender
         numbers = self.seqs.get(rel)
         if numbers is None:
             numbers = self.seqs[rel] = array("q")
-        numbers.append(seq)
+        return rel, numbers
 
     def add(self, key: str, msg: Message | None) -> None:
         if msg is None:

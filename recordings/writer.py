@@ -187,11 +187,9 @@ def serve() -> None:
                         key, fields, log_ns = record
                         payload = encode(Message(*fields))
                         sink.write(key, payload, log_ns, log_ns, fields[2])
-                        if add is not None:
-                            add(key, decode_or_none(payload))
-                        continue
-                    key, payload, log_ns, pub_ns, seq = record  # a payload as sent
-                    sink.write(key, payload, log_ns, pub_ns, seq)
+                    else:  # a payload as sent
+                        key, payload, log_ns, pub_ns, seq = record
+                        sink.write(key, payload, log_ns, pub_ns, seq)
                     if add is not None:
                         add(key, decode_or_none(payload))
             else:

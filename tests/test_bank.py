@@ -3,6 +3,7 @@ against a GenLogic per unit: the same recording, byte for byte, channel by chann
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import defaultdict
 from pathlib import Path
@@ -118,9 +119,8 @@ def test_encode_batch_is_encode_of_each_message():
     from wire.protocol import encode_batch
 
     rng = np.random.default_rng(11)
-    for kind in ("meas", "u", "zc", "cmd", "grid"):
-        fields = tuple(KINDS[kind].fields)
-        n = 40
+    for kind, n in itertools.product(("meas", "u", "zc", "cmd", "grid"), (5, 40)):
+        fields = tuple(KINDS[kind].fields)  # a few messages, and a bulk of them
         senders = tuple(f"gen/G{i}" for i in range(n))
         seqs = [int(x) for x in rng.choice([0, 5, 127, 128, 255, 256, 65535, 65536, 2**32], n)]
         for tick in (0, 1, 300, 70000):

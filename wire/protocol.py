@@ -405,36 +405,25 @@ def encode_batch(kind: str, senders: tuple[str, ...], seqs: list[int], tick: int
     shared = b"".join([_TICK, _uint(int(tick)), _T, _FLOAT.pack(0xCB, float(t)), _TTL,
                        _FLOAT.pack(0xCB, float(ttl)), val_head])
     if len(seqs) < _BULK_FROM:  # a few messages: their values packed one message at a time
-        values_of = _values_struct(names_cb).pack
-        out = []
-        for sender, seq, *row in zip(senders, seqs, *columns, strict=True):
-            if seq < 0:
-                out.append(encode(Message(kind, sender, seq, tick, t, ttl,
-                                          dict(zip(fields, row, strict=True)))))
-                continue
-            named = [x for pair in zip(names_cb, map(float, row), strict=True) for x in pair]
-            out.append(b"".join([_envelope_head(kind, sender), _uint(seq), shared,
-                                 values_of(*named)]))
-        return out
-    # every message's values (each name, 0xcb, its float64) packed at once: one record per
-    # message of a structured array (big-endian doubles, as msgpack writes them)
-    layout = _values_layout(names_cb)
-    block = np.empty(len(seqs), layout)
-    for i, (name, column) in enumerate(zip(names_cb, columns, strict=True)):
-        block[f"n{i}"] = name
-        block[f"x{i}"] = column
-    values, size = block.tobytes(), layout.itemsize
-    heads: dict[str, bytes] = {}
+        pack = _values_struct(names_cb).pack
+        values = [pack(*[x for pair in zip(names_cb, map(float, row), strict=True)
+                         for x in pair]) for row in zip(*columns, strict=True)]
+    else:  # every message's values (each name, 0xcb, its float64) packed at once: a record
+        # per message of a structured array (big-endian doubles, as msgpack writes them)
+        layout = _values_layout(names_cb)
+        block = np.empty(len(seqs), layout)
+        for i, (name, column) in enumerate(zip(names_cb, columns, strict=True)):
+            block[f"n{i}"] = name
+            block[f"x{i}"] = column
+        packed, size = block.tobytes(), layout.itemsize
+        values = [packed[i * size:(i + 1) * size] for i in range(len(seqs))]
     out = []
-    for i, (sender, seq) in enumerate(zip(senders, seqs, strict=True)):
+    for i, (sender, seq, value) in enumerate(zip(senders, seqs, values, strict=True)):
         if seq < 0:
             out.append(encode(Message(kind, sender, seq, tick, t, ttl,
                                       {f: c[i] for f, c in zip(fields, columns, strict=True)})))
             continue
-        head = heads.get(sender)
-        if head is None:
-            head = heads[sender] = _envelope_head(kind, sender)
-        out.append(b"".join((head, _uint(seq), shared, values[i * size:(i + 1) * size])))
+        out.append(b"".join((_envelope_head(kind, sender), _uint(seq), shared, value)))
     return out
 
 
