@@ -28,9 +28,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from common import emit  # bench/common.py (scripts run from bench/)
+from common import EAGC, checkout_env, emit  # bench/common.py (scripts run from bench/)
 
-EAGC = [sys.executable, "-m", "eagc.cli"]
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -48,7 +47,8 @@ def lockstep(case_name: str, control: str, duration: float, repeat: int,
             t0_ns = time.time_ns()
             t0 = time.perf_counter()
             subprocess.run([*EAGC, "run", case_name, "--control", control, "--duration",
-                            str(duration), "--out", d, "--quiet", *extra], check=True)
+                            str(duration), "--out", d, "--quiet", *extra], check=True,
+                           env=checkout_env())
             total = time.perf_counter() - t0
             walls.append(round(total, 3))
             times = [lt for _, _, lt, *_ in iter_messages(Path(d) / "run.mcap")]
@@ -86,7 +86,7 @@ def realtime_latency(duration: float, repeat: int, figure: Path | None) -> dict:
             log = Path(d) / "latency.json"
             subprocess.run([*EAGC, "run", "five_bus", "--control", "eagc", "--clock",
                             "realtime", "--duration", str(duration), "--out", d, "--quiet",
-                            "--latency-log", str(log)], check=True)
+                            "--latency-log", str(log)], check=True, env=checkout_env())
             runs.append(np.array(json.loads(log.read_text())["samples"]))
     lat = np.concatenate(runs)
     pct = {f"p{p}": round(float(np.percentile(lat, p)), 1) for p in (50, 90, 99, 99.9)}
@@ -293,7 +293,8 @@ def ieee39_memory(duration: float) -> dict:
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
         proc = subprocess.Popen([*EAGC, "run", "ieee39", "--control", "eagc", "--duration",
-                                 str(duration), "--out", d], stderr=subprocess.PIPE, text=True)
+                                 str(duration), "--out", d], stderr=subprocess.PIPE, text=True,
+                                env=checkout_env())
         names: dict[int, str] = {}
         peak: dict[int, list[int]] = {}
 

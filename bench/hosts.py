@@ -31,9 +31,8 @@ import threading
 import time
 from pathlib import Path
 
-from common import emit  # bench/common.py (scripts run from bench/)
+from common import EAGC, checkout_env, emit  # bench/common.py (scripts run from bench/)
 
-EAGC = [sys.executable, "-m", "eagc.cli"]
 CASES = ["five_bus", "ieee39", "case118", "case_ACTIVSg200", "case_ACTIVSg500",
          "case_ACTIVSg2000"]
 
@@ -64,7 +63,7 @@ def watched_run(case: str, duration: float, extra: list[str]) -> dict:
         t0_ns, t0 = time.time_ns(), time.perf_counter()
         proc = subprocess.Popen([*EAGC, "run", case_path(case), "--control", "eagc",
                                  "--duration", str(duration), "--out", d, *extra],
-                                stderr=subprocess.PIPE, text=True)
+                                stderr=subprocess.PIPE, text=True, env=checkout_env())
         names: dict[int, str] = {}
         lines: list[str] = []
 

@@ -24,9 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from common import emit  # bench/common.py (scripts run from bench/)
-
-EAGC = [sys.executable, "-m", "eagc.cli"]
+from common import EAGC, checkout_env, emit  # bench/common.py (scripts run from bench/)
 
 
 def timed(args: list[str]) -> tuple[float, float]:
@@ -34,7 +32,7 @@ def timed(args: list[str]) -> tuple[float, float]:
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     res = subprocess.run([*EAGC, *args], capture_output=True, text=True,
-                         env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
+                         env=checkout_env(OPENBLAS_NUM_THREADS="1"))
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if res.returncode != 0:

@@ -8,13 +8,12 @@ Usage: python bench/margins.py [--case ieee39] [--control eagc] [--repeat 3] [--
 from __future__ import annotations
 
 import argparse
-import os
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-from common import emit  # bench/common.py (scripts run from bench/)
+from common import EAGC, checkout_env, emit  # bench/common.py (scripts run from bench/)
 
 
 def main() -> int:
@@ -24,14 +23,13 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
-    eagc = Path(sys.executable).with_name("eagc")
     results: dict = {"case": args.case, "target_s": 10.0, "runs": {}}
     for control in args.control.split(","):
         best = float("inf")
         for _ in range(args.repeat):
             t0 = time.perf_counter()
-            subprocess.run([str(eagc), "margins", args.case, "--control", control, "--json"],
-                           check=True, stdout=subprocess.DEVNULL, env=os.environ)
+            subprocess.run([*EAGC, "margins", args.case, "--control", control, "--json"],
+                           check=True, stdout=subprocess.DEVNULL, env=checkout_env())
             best = min(best, time.perf_counter() - t0)
         results["runs"][control] = {"best_wall_s": round(best, 3), "under_target": best < 10.0}
     return emit(results, args.json)

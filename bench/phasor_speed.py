@@ -22,7 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from common import emit  # bench/common.py (scripts run from bench/)
+from common import EAGC, checkout_env, emit  # bench/common.py (scripts run from bench/)
 
 DEFAULT_CASES = "five_bus,ieee39,case118.m,case_ACTIVSg200.m,case_ACTIVSg2000.m"
 VARIANTS = {  # column: (network, plant_substeps or None for the case's)
@@ -43,7 +43,7 @@ def case_path(name: str) -> str:
 
 def one_run(case: str, network: str, substeps: int | None, duration: float, tmp: Path) -> dict:
     out = tmp / f"{Path(case).stem}_{network}_{substeps}"
-    cmd = [sys.executable, "-m", "eagc.cli", "simulate", case, "--control", "eagc",
+    cmd = [*EAGC, "simulate", case, "--control", "eagc",
            "--duration", str(duration), "--network", network, "--out", str(out),
            "--overwrite", "--no-plot", "--quiet"]
     if substeps is not None:
@@ -51,7 +51,7 @@ def one_run(case: str, network: str, substeps: int | None, duration: float, tmp:
         scen.write_text(f"[control]\nplant_substeps = {substeps}\nphasor_substeps = {substeps}\n")
         cmd += ["--scenario", str(scen)]
     t0 = time.perf_counter()
-    res = subprocess.run(cmd, capture_output=True, text=True)
+    res = subprocess.run(cmd, capture_output=True, text=True, env=checkout_env())
     wall = time.perf_counter() - t0
     if res.returncode != 0:
         return {"error": res.stderr.strip().splitlines()[-1]}

@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from common import emit  # bench/common.py (scripts run from bench/)
+from common import EAGC, checkout_env, emit  # bench/common.py (scripts run from bench/)
 
 from recordings.mcapio import iter_messages
 from recordings.recorder import main as recorder_main
@@ -80,8 +80,8 @@ def recording_size_and_report() -> dict:
     with tempfile.TemporaryDirectory() as d:
         import subprocess
 
-        subprocess.run([sys.executable, "-m", "eagc.cli", "run", "five_bus", "--control", "eagc",
-                        "--duration", "60", "--out", d, "--quiet"], check=True)
+        subprocess.run([*EAGC, "run", "five_bus", "--control", "eagc",
+                        "--duration", "60", "--out", d, "--quiet"], check=True, env=checkout_env())
         path = Path(d) / "run.mcap"
         size = path.stat().st_size
         t0 = time.perf_counter()

@@ -99,6 +99,19 @@ class Layout:
         s = getattr(self, name)
         return np.arange(s.start, s.stop)
 
+    def corotating_rows(self) -> tuple[np.ndarray, list[tuple[int, int]]]:
+        """(rotor angle rows, (first row, m) of each block of dq pairs: m d rows, then their
+        m q rows): what turns when the whole plant rotates against the network frame
+        (plant_sim.integrate.Corotation)."""
+        pairs = [("ig_d", "ig_q"), ("il_d", "il_q"), ("iload_d", "iload_q"),
+                 ("ires_d", "ires_q"), ("vf_d", "vf_q"), ("v_d", "v_q"), ("ldc_d", "ldc_q")]
+        blocks = []
+        for d, q in pairs:
+            sd, sq = getattr(self, d), getattr(self, q)
+            assert sq.start == sd.stop and sq.stop - sq.start == sd.stop - sd.start
+            blocks.append((sd.start, sd.stop - sd.start))
+        return self.rows("delta"), blocks
+
     def state_names(self, case: Case) -> list[str]:
         """Human-readable name of every state, for participation factors and plots."""
         names = [""] * self.n

@@ -12,7 +12,7 @@ import bisect
 import numpy as np
 
 from plant_sim.disturbances import Disturbances, build_disturbances
-from plant_sim.integrate import Bdf2Stepper, RadauStepper
+from plant_sim.integrate import Bdf2Stepper, Corotation, RadauStepper
 from plant_sim.model import Plant, build_plant, jacobian, rhs, with_line_status
 from plant_sim.operating_limits import say_moved_limits
 from plant_sim.phasor import BranchEliminatedSolver, consistent_network, is_phasor, mass_diagonal
@@ -41,7 +41,12 @@ class PlantSimulator:
         bdf2 = case.control.get(integrator_key, "radau") == "bdf2"
         self.stepper = (Bdf2Stepper if bdf2 else RadauStepper)(
             self._rhs, self._jac, self.plant.n, dense=self.plant.dense, mass=mass,
-            sparse_solver=None if mass is None else BranchEliminatedSolver(self.plant.lay))
+            sparse_solver=None if mass is None else BranchEliminatedSolver(self.plant.lay),
+            # BDF2's one step a period lets the plant turn 10 mrad a step at 0.1 Hz off: its
+            # factors are turned (fewer iterations and refreshes); Radau's 4 steps a period
+            # already converge in 2 iterations, where the turn bought nothing (ACTIVSg2000
+            # plant at parity, 18 against 36 factorisations) and the shipped results stay
+            corotation=Corotation(*self.plant.lay.corotating_rows()) if bdf2 else None)
         self._scales_at = b""  # stage times of the disturbance factors held in _scales
         self._scales: tuple[np.ndarray, np.ndarray] = (np.empty(0), np.empty(0))
 

@@ -313,6 +313,28 @@ def test_bdf2_is_second_order_on_odes_and_on_an_index_one_dae(mass):
     assert errs[0] / errs[1] > 3.5 and errs[1] / errs[2] > 3.5  # 4 x per halving
 
 
+def test_bdf2_predictor_is_the_parabola_through_the_last_three_step_ends():
+    """After two steps of the same h the predictor of x(t + h) is exact on any quadratic path
+    (the parabola through x(t - 2h), x(t - h), x(t), extrapolated); with only the last step
+    held (the first after an event) it is the line, which misses the curvature."""
+    from plant_sim.integrate import Bdf2Stepper
+
+    coef = np.array([[0.4, -1.1, 2.3], [1.0, 0.5, -0.7]])  # two states, t^0..t^2
+
+    def path(t: float) -> np.ndarray:
+        return coef @ (t ** np.arange(3))
+
+    st = Bdf2Stepper(lambda t, X, ts: np.zeros_like(X), lambda t, x: np.zeros((2, 2)), 2,
+                     dense=True)
+    t, h = 0.3, 0.02
+    st._older, st._z_prev = path(t - 2 * h), path(t - h)
+    x1, _ = st._newton_start(t, path(t), h)
+    assert np.max(np.abs(x1 - path(t + h))) < 1e-13
+    st._older = None  # only the last step held
+    x1, _ = st._newton_start(t, path(t), h)
+    assert np.max(np.abs(x1 - path(t + h))) > 1e-4
+
+
 @pytest.mark.parametrize("network", ["phasor", "dynamic"])
 def test_bdf2_follows_radau_on_ieee39(network):
     """ieee39, every load +2 % at 1 s, 10 s, one step per 20 ms period: BDF2 (one

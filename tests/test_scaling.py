@@ -238,7 +238,8 @@ def test_a_stalled_newton_continues_with_factors_where_it_got_to(tmp_path):
             f.append(generator_measurements(sim.plant, sim.x).omega.mean())
         freq[integrator] = (np.array(f) - 1.0) * case.f_base_hz * 1e3  # mHz
         assert sim.stepper.stats["steps"] == 1000, integrator  # none halved
-        assert sim.stepper.stats["factorisations"] > 20  # the kinks were there to cross
+        # the kinks were there to cross, and were crossed by refactoring where Newton got to
+        assert sim.stepper.stats["stalls_refactored"] > 0, integrator
     assert freq["radau"].min() < -10.0
     assert np.max(np.abs(freq["radau"] - freq["bdf2"])) < 3.0
     assert abs(freq["radau"][-1] - freq["bdf2"][-1]) < 0.3
