@@ -36,8 +36,12 @@ from topology.delay_budget import with_delay_rules
 from topology.load import resolve_scenario, with_control_mode
 from wire.faults import FaultPlan
 from wire.impair import inbox_for, receive
-from wire.outputs import BatchNumbering, Numberer, Out, OutBatch
+from wire.outputs import BatchNumbering, Numberer, Out, OutBatch, batched
 from wire.protocol import Keys, Message
+
+# consecutive messages of one form a process sends that are recorded as one batch (the
+# writer's bulk path: an area's commands to its units, 50 a tick on ACTIVSg2000)
+GROUP_FROM = 16
 
 
 def record_in_process(case: Case, control: str, path: Path, duration: float | None = None,
@@ -120,20 +124,25 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
     def emit(sender: str, outs: list[Out]) -> None:
         if not outs:
             return
-        number = numbers[sender].message
+        numberer = numbers[sender]
         now = time.time_ns()  # one wall-clock stamp per batch a process sends
-        for out in outs:
-            msg = number(out)
+        for out in batched(sender, outs, GROUP_FROM) if len(outs) >= GROUP_FROM else outs:
+            if isinstance(out, OutBatch):  # numbered as one at a time would number them
+                emit_batch(out, seqs=[numberer.take(key) for key in out.keys], now=now)
+                continue
+            msg = numberer.message(out)
             write(out.key, msg, now)  # encoded by the sink (the writer process's, if one)
             if observe is not None:
                 observe(out.key, msg)
             deliver(out.key, msg)
 
-    def emit_batch(batch: OutBatch, delivered: bool = True) -> None:
-        """A batch's messages, each numbered by its sender; ``delivered``: into the inbox
-        (the bank's inputs and outputs go to and from it as arrays)."""
-        now = time.time_ns()
-        seqs = batch_numbers.take(batch)
+    def emit_batch(batch: OutBatch, delivered: bool = True, seqs: list[int] | None = None,
+                   now: int | None = None) -> None:
+        """A batch's messages, each numbered by its sender (``seqs``: as numbered already);
+        ``delivered``: into the inbox (the bank's inputs and outputs go to and from it as
+        arrays)."""
+        now = time.time_ns() if now is None else now
+        seqs = batch_numbers.take(batch) if seqs is None else seqs
         sink.write_batch(batch, seqs, now)
         if delivered or observe is not None:
             for key, msg in zip(batch.keys, batch.messages(seqs), strict=True):

@@ -52,6 +52,32 @@ class OutBatch(NamedTuple):
                 for sender, seq, *row in zip(self.senders, seqs, *self.columns, strict=True)]
 
 
+def batched(sender: str, outs: list[Out], smallest: int) -> list[Out | OutBatch]:
+    """``outs`` in order, each run of at least ``smallest`` consecutive data messages of one
+    kind, tick, time stamp, time to live and value names (an area's commands to its units)
+    as one OutBatch from ``sender``, the rest as they are: the same messages, to be numbered
+    in the same order."""
+    out: list[Out | OutBatch] = []
+    i, n = 0, len(outs)
+    while i < n:
+        first = outs[i]
+        j = i + 1
+        if first.kind != "eos" and n - i >= smallest:
+            form, names = (first.kind, first.tick, first.t, first.ttl), first.val.keys()
+            while j < n and (outs[j].kind, outs[j].tick, outs[j].t, outs[j].ttl) == form \
+                    and outs[j].val.keys() == names:
+                j += 1
+        if j - i < smallest:
+            out.extend(outs[i:j])
+        else:
+            run, fields = outs[i:j], tuple(first.val)
+            out.append(OutBatch(first.kind, (sender,) * len(run), tuple(o.key for o in run),
+                                first.tick, first.t, first.ttl, fields,
+                                tuple([o.val[f] for o in run] for f in fields)))
+        i = j
+    return out
+
+
 class Numberer:
     """Sequence numbers per key (first, first + 1, ...) and the count of data messages.
 
