@@ -228,13 +228,13 @@ TABLES: dict[str, tuple[Field, ...]] = {
         _f("plant_integrator", str, "", "radau", "",
            "integrator of the dynamic network: 'radau' (3-stage Radau IIA, order 5) or "
            "'bdf2' (two-step BDF, order 2, L-stable: one real factorisation a step; with "
-           "plant_substeps = 1 about 6 x faster on ACTIVSg2000, the system frequency within "
-           "0.6 mHz, but it damps the local electromechanical modes and, like Radau at "
+           "plant_substeps = 1 the plant about 8 x faster on ACTIVSg2000, the system "
+           "frequency within 0.6 mHz, but it damps the local electromechanical modes and, like Radau at "
            "these steps, the network's own; docs/formulation.md)"),
         _f("phasor_integrator", str, "", "radau", "",
            "integrator of the phasor network: 'radau' (3-stage Radau IIA, order 5, the "
            "dynamic network's) or 'bdf2' (two-step BDF, order 2, L-stable, one real "
-           "factorisation a step: about 3 x faster on ACTIVSg2000; it damps local "
+           "factorisation a step: the plant about 5 x faster on ACTIVSg2000; it damps local "
            "electromechanical modes numerically; docs/benchmarks.md)"),
         _f("network", str, "", "dynamic", "",
            "network model: 'dynamic' (RL line, load and generator-branch currents and bus "
