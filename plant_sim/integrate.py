@@ -374,13 +374,16 @@ class RadauStepper:
         """The step's Newton iteration from its predictor. One that stalls with factors made
         at this step's start has crossed a limiter's kink on the way (the Jacobian of x0's
         side of it): it continues once with factors made at the step's end where it got to,
-        which are on the step's side (with older factors, ``step`` refreshes at x0 first)."""
+        which are on the step's side. With older factors ``step`` refreshes at x0 first,
+        unless they are turned (``Corotation``): turned factors do not age with the plant's
+        rotation, so their stall is a kink as well (ACTIVSg2000 under E-AGC: 45 factorisations
+        in 1 000 steps instead of 70, none halved)."""
         start, setting = self._newton_start(t, x, h)
         self._turn_solvers(self._end_state(x, start))
         try:
             return self._newton(t, x, h, start, setting)
         except _StalledError as exc:
-            if self._factor_age > 0:
+            if self._factor_age > 0 and self.corotation is None:
                 raise ConvergenceError(str(exc)) from None
             reached = exc.x1
         self.stats["stalls_refactored"] += 1

@@ -132,3 +132,41 @@ def test_corotation_saves_iterations_and_keeps_the_answer():
     for name, value in turned.items():
         method_error = np.max(np.abs(converged[name] - radau[name]))
         assert np.max(np.abs(value - converged[name])) < 0.2 * method_error, name
+
+
+@pytest.mark.parametrize("turned", [True, False])
+def test_a_stall_with_old_factors_refactors_where_newton_got_to_when_turned(turned):
+    """A stall with factors from before the step: turned factors do not age with the plant's
+    rotation, so the stall is a kink and the step goes on with factors made where Newton got
+    to; factors as made are refreshed at the step's start first (they may just be old)."""
+    from plant_sim.integrate import _StalledError
+
+    case = with_network(load_case("ieee39"), "phasor")
+    case.control["phasor_integrator"] = "bdf2"
+    sim = PlantSimulator(case)
+    st = sim.stepper
+    if not turned:
+        st.corotation = None
+    u = np.zeros(case.gens.n)
+    for _ in range(5):
+        sim.advance(u, 0.02)
+    assert st._factor_age > 0
+    made_at, real_factor, real_newton, calls = [], st._factor, st._newton, []
+
+    def factor(t, x, h):
+        made_at.append(x.copy())
+        real_factor(t, x, h)
+
+    def newton(t, x, h, x1, setting):
+        calls.append(1)
+        if len(calls) == 1:  # the first attempt stalls, a little off where it started
+            raise _StalledError(x1 + 1e-7, "stalled")
+        return real_newton(t, x, h, x1, setting)
+
+    st._factor, st._newton = factor, newton
+    x0, stalls = sim.x.copy(), st.stats["stalls_refactored"]
+    sim.advance(u, 0.02)
+    assert len(made_at) == 1 and st.stats["steps"] == 6  # one refresh, no halving
+    at_start = np.array_equal(made_at[0], x0)
+    assert at_start != turned
+    assert st.stats["stalls_refactored"] == stalls + turned
