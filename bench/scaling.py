@@ -35,8 +35,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from common import EAGC, REPO, checkout_env  # bench/common.py (scripts run from bench/)
+
 HERE = Path(__file__).parent
-REPO = HERE.parent
 DEFAULT_CASES = "five_bus,ieee39,case118,case_ACTIVSg200,case_ACTIVSg500,case_ACTIVSg2000,gb"
 MATPOWER_CASES = ("case118", "case_ACTIVSg200", "case_ACTIVSg500", "case_ACTIVSg2000")
 GB_CASE = "GBnetwork/GBnetwork.m"  # in ANDES's cases folder
@@ -62,8 +63,8 @@ def andes_case_file(andes_python: str | None, rpath: str) -> str | None:
 
 
 def has_phasor() -> bool:
-    out = subprocess.run([sys.executable, "-m", "eagc.cli", "simulate", "--help"],
-                         capture_output=True, text=True, cwd=REPO)
+    out = subprocess.run([*EAGC, "simulate", "--help"], capture_output=True, text=True,
+                         cwd=REPO, env=checkout_env())
     return "--network" in out.stdout
 
 
@@ -119,8 +120,7 @@ def run_child(args: list[str]) -> tuple[subprocess.CompletedProcess, float, floa
 
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    out = subprocess.run(args, capture_output=True, text=True, cwd=REPO,
-                         env={**os.environ, "PYTHONPATH": str(REPO)})
+    out = subprocess.run(args, capture_output=True, text=True, cwd=REPO, env=checkout_env())
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -142,7 +142,7 @@ def measure_case(label: str, case_arg: str, network: str, duration: float, scena
         row.update(json.loads(out.stdout.strip().splitlines()[-1]))
         row["plant_whole_s"] = whole
         say(f"{label}: eagc simulate --control eagc --network {network}, {duration:g} s")
-        cmd = [sys.executable, "-m", "eagc.cli", "simulate", case_arg, "--control", "eagc",
+        cmd = [*EAGC, "simulate", case_arg, "--control", "eagc",
                "--duration", str(duration), "--out", str(Path(tmp) / "run"), "--no-plot",
                "--quiet", "--scenario", scen]
         if NETWORKS[network][0] != "dynamic":

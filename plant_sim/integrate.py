@@ -387,8 +387,9 @@ class RadauStepper:
                 raise ConvergenceError(str(exc)) from None
             reached = exc.x1
         self.stats["stalls_refactored"] += 1
-        self._factor(t + RADAU_C_INSIDE[2] * h, self._end_state(x, reached), h)
-        self._turn_solvers(self._end_state(x, reached))
+        end = self._end_state(x, reached)
+        self._factor(t + RADAU_C_INSIDE[2] * h, end, h)
+        self._turn_solvers(end)
         self._eta = 1.0
         return self._newton(t, x, h, reached, setting)
 
