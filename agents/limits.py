@@ -63,20 +63,24 @@ def water_fill(total: float, weights: np.ndarray, lo: np.ndarray, hi: np.ndarray
     points = np.concatenate([[marks[0] - 1.0] if marks.size else [-1.0], marks,
                              [marks[-1] + 1.0] if marks.size else [1.0]])
 
-    # g at every point at once (each row summed as np.sum sums one vector)
-    g_at = np.clip(w_a * points[:, None], lo_a, hi_a).sum(axis=1)
-    ga, gb = g_at[:-1], g_at[1:]
-    holds = (ga <= total) & (total <= gb)
-    holds[0] |= total < ga[0]
-    holds[-1] |= total > gb[-1]
-    lam = 0.0
-    if holds.any():
-        i = int(np.argmax(holds))  # the first piece that holds it
-        a, b = float(points[i]), float(points[i + 1])
-        mid = 0.5 * (a + b)
-        free = (w_a * mid > lo_a) & (w_a * mid < hi_a)
-        slope = float(np.sum(w_a[free]))
-        lam = a + (total - float(ga[i])) / slope if slope > 0 else a
+    # the first piece [points[i], points[i + 1]] with g(points[i]) <= total <= g(points[i + 1]):
+    # i + 1 is the first point where g reaches total (g nondecreasing), found by bisection
+    # (g at ~log2(2n) points, not all 2n + 2)
+    def g(lam: float) -> float:
+        return float(np.clip(w_a * lam, lo_a, hi_a).sum())
+
+    below, above = 0, len(points) - 1  # g(points[0]) = sum(lo) < total < sum(hi) = g(last)
+    while above - below > 1:
+        mid_i = (below + above) // 2
+        if g(float(points[mid_i])) >= total:
+            above = mid_i
+        else:
+            below = mid_i
+    a, b = float(points[below]), float(points[above])
+    mid = 0.5 * (a + b)
+    free = (w_a * mid > lo_a) & (w_a * mid < hi_a)
+    slope = float(np.sum(w_a[free]))
+    lam = a + (total - g(a)) / slope if slope > 0 else a
     out[act] = np.clip(w_a * lam, lo_a, hi_a)
     return out
 

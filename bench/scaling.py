@@ -19,8 +19,12 @@ network with Radau IIA, or with BDF2 (``[control] plant_integrator = "bdf2"`` an
 ``plant_substeps = 1``, or ``phasor_integrator = "bdf2"``, added to the scenario); the
 phasor network runs where ``eagc simulate`` has ``--network``, else it is skipped with a note.
 
+--pairs N: instead, ANDES's TDS and ``eagc simulate`` of each case and network one after
+the other N times, each pair's ratio and the median (the guest's speed wanders).
+
 Usage: python bench/scaling.py [--cases five_bus,ieee39,...] [--network dynamic,phasor]
        [--duration 20] [--andes-python PATH] [--out table.md] [--json OUT] [--figure PNG]
+       [--pairs N]
 Progress on stderr; the markdown table on stdout (or --out).
 """
 
@@ -142,20 +146,58 @@ def measure_case(label: str, case_arg: str, network: str, duration: float, scena
         row.update(json.loads(out.stdout.strip().splitlines()[-1]))
         row["plant_whole_s"] = whole
         say(f"{label}: eagc simulate --control eagc --network {network}, {duration:g} s")
-        cmd = [*EAGC, "simulate", case_arg, "--control", "eagc",
-               "--duration", str(duration), "--out", str(Path(tmp) / "run"), "--no-plot",
-               "--quiet", "--scenario", scen]
-        if NETWORKS[network][0] != "dynamic":
-            cmd += ["--network", NETWORKS[network][0]]
-        out, whole, cpu = run_child(cmd)
-        if out.returncode != 0:
-            row["error"] = (out.stderr.strip().splitlines() or ["failed"])[-1]
-            return row
-        summary = json.loads((Path(tmp) / "run" / "summary.json").read_text())
-    row["simulate_inprocess_s"] = float(summary["wall_s"])
-    row["simulate_whole_s"] = whole
-    row["simulate_whole_cpu_s"] = cpu
+        sim = simulate_once(case_arg, network, duration, scen, Path(tmp))
+    if "error" in sim:
+        row["error"] = sim["error"]
+        return row
+    row.update(sim)
     return row
+
+
+def simulate_once(case_arg: str, network: str, duration: float, scen: str, tmp: Path) -> dict:
+    """``eagc simulate CASE --control eagc`` once, in a process of its own: its in-process
+    wall (summary.json wall_s), whole-process wall and CPU (or the error)."""
+    cmd = [*EAGC, "simulate", case_arg, "--control", "eagc",
+           "--duration", str(duration), "--out", str(tmp / "run"), "--no-plot",
+           "--quiet", "--overwrite", "--scenario", scen]
+    if NETWORKS[network][0] != "dynamic":
+        cmd += ["--network", NETWORKS[network][0]]
+    out, whole, cpu = run_child(cmd)
+    if out.returncode != 0:
+        return {"error": (out.stderr.strip().splitlines() or ["failed"])[-1]}
+    summary = json.loads((tmp / "run" / "summary.json").read_text())
+    return {"simulate_inprocess_s": float(summary["wall_s"]), "simulate_whole_s": whole,
+            "simulate_whole_cpu_s": cpu}
+
+
+def pairs(label: str, case_arg: str, network: str, duration: float, scenario: str,
+          andes_python: str, n: int) -> str:
+    """ANDES's TDS of GBnetwork.xlsx and ``eagc simulate`` of the case, one after the other
+    n times (a guest whose speed wanders between minutes slows both of a pair alike): each
+    pair's ratio of the in-process walls, and their median."""
+    import statistics
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        scen = scenario_for(scenario, network, Path(tmp))
+        for i in range(n):
+            say(f"pair {i + 1}/{n}: ANDES, then {label} {network}")
+            gb = andes_gb(andes_python, duration)
+            sim = simulate_once(case_arg, network, duration, scen, Path(tmp))
+            if gb is None or "error" in sim:
+                raise SystemExit(f"scaling: pair {i + 1} failed: "
+                                 f"{sim.get('error', 'ANDES baseline failed')}")
+            rows.append((gb[f"gb_{duration:g}s_tds_s"], sim["simulate_inprocess_s"]))
+    ratios = [ours / andes for andes, ours in rows]
+    lines = [f"{label}, {network} network, {duration:g} s under E-AGC against ANDES's TDS of "
+             f"GBnetwork.xlsx, {n} pairs (in-process walls, s):", "",
+             "| pair | ANDES TDS | eagc simulate | ratio |", "|---:|---:|---:|---:|"]
+    lines += [f"| {i + 1} | {a:.2f} | {o:.2f} | {o / a:.2f} |"
+              for i, (a, o) in enumerate(rows)]
+    lines += ["", f"Median ratio {statistics.median(ratios):.2f} (range {min(ratios):.2f}-"
+              f"{max(ratios):.2f}); medians: ANDES {statistics.median(a for a, _ in rows):.2f} s, "
+              f"eagc {statistics.median(o for _, o in rows):.2f} s."]
+    return "\n".join(lines) + "\n"
 
 
 def andes_gb(andes_python: str | None, duration: float) -> dict | None:
@@ -265,6 +307,9 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=None, help="write the markdown table here")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--figure", type=Path, default=REPO / "docs" / "figures" / "scaling.png")
+    ap.add_argument("--pairs", type=int, default=0,
+                    help="instead of the table: ANDES's TDS and eagc simulate of each case and "
+                         "network, one after the other this many times (each pair's ratio)")
     ap.add_argument("--plant-only", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--plant-network", default="dynamic", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -282,7 +327,9 @@ def main() -> int:
         notes.append("phasor network skipped: this eagc simulate has no --network option "
                      "(the phasor network is not merged yet)")
         say(notes[-1])
-    rows = []
+    if args.pairs and not args.andes_python:
+        ap.error("--pairs needs ANDES (--andes-python or ANDES_PYTHON)")
+    rows, paired = [], []
     for name in [c for c in args.cases.split(",") if c]:
         if name == "gb":
             path = andes_case_file(args.andes_python, GB_CASE)
@@ -297,7 +344,17 @@ def main() -> int:
         else:
             label, case_arg = name, name
         for net in nets:
+            if args.pairs:
+                paired.append(pairs(label, case_arg, net, args.duration, args.scenario,
+                                    args.andes_python, args.pairs))
+                continue
             rows.append(measure_case(label, case_arg, net, args.duration, args.scenario))
+    if args.pairs:
+        text = "\n".join(paired)
+        if args.out:
+            args.out.write_text(text)
+        print(text)
+        return 0
     gb = andes_gb(args.andes_python, args.duration)
     text = table(rows, gb, args.duration, notes, args.scenario)
     if args.out:

@@ -63,53 +63,59 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
     (agents.bank; False: a GenLogic per unit, the same recording).
     """
     wall0 = time.perf_counter()
-    case = with_control_mode(case, control)
-    scenario = resolve_scenario(scenario) if scenario else None
-    duration = float(duration if duration is not None else case.scenario.duration_s)
-    rules = tuple(case.scenario.impairments) + tuple(impairments)
-    case = with_delay_rules(case, rules)  # the lifetimes cover every configured delay
-    keys = Keys(run_id)
-    plant = PlantLogic(case, keys, control)
-    p_ref, schedule = operating_point(plant.sim.plant, plant.sim.x)
-    prm = build_agent_params(case, p_ref, schedule)
-    per = periods_of(case)
-    comp = component_params(case, p_ref)
-    sp = system_params(per.system * per.tick, float(case.control["eagc"]["Q_system"]),
-                       case.areas.R_system)
-    plan = FaultPlan.for_case(case)
-    gen_names = [f"gen/{g}" for g in case.gens.ids]
-    # one bank for every generator agent while none differs from another (agents.bank)
-    bankable = generator_bank and not rules and all(
-        plan.kill_tick(name) is None for name in ("plant", *gen_names))
-    bank = GeneratorBank(case, comp, per, control, keys) if bankable else None
-    make = {} if bank is not None else {
-        f"gen/{g}": (lambda g=g: GenLogic(case, comp, per, control, keys, str(g)))
-        for g in case.gens.ids}
-    make.update({f"area/{a}": (lambda a=a: AreaLogic(case, prm, control, keys, str(a)))
-                 for a in case.areas.ids})
-    make["coordinator"] = lambda: CoordinatorLogic(case, sp, per, control, keys)
-    agents = {name: build() for name, build in make.items()}
-    names = ["plant", *(gen_names if bank is not None else ()), *agents]
-    numbers = {name: Numberer(name) for name in names}
-    batch_numbers = BatchNumbering(numbers)  # the numbers of the bank's and meas batches
-    seed = case.scenario.impairment_seed if seed is None else seed
-    inboxes = {name: inbox_for(rules, seed, name, per.tick) for name in names}
-    inbox: dict[tuple[str, int], Message] = {}
-    start = dict.fromkeys(names, 0)  # tick each process's current life began
-    receivers = {}  # input key -> the processes subscribed to it
-    for name, logic in (("plant", plant), *agents.items()):
-        for key in logic.inputs():
-            receivers.setdefault(key, []).append(name)
-    held: dict[str, dict[str, Message]] = {name: {} for name in names}  # last received, per key
     library = f"eagc {package_version()}"
+    # the writer process first: it starts its interpreter while this one builds the run
     sink = McapSink(path, library=library) if summarizer is None else WriterProcess(
         path, library, summarizer)
-    sink.metadata("run", {"run_id": run_id, "case": case.name, "control": control,
-                          "clock": "in-process", "speed": "", "duration_s": str(duration),
-                          "eagc_version": package_version(), "git_commit": git_commit(),
-                          "case_file": Path(case.source).name,
-                          "scenario_file": Path(scenario).name if scenario else ""})
-    describe(sink, case, scenario, {"rules": list(rules)}, seed)
+    try:  # a run that cannot start leaves no file
+        case = with_control_mode(case, control)
+        scenario = resolve_scenario(scenario) if scenario else None
+        duration = float(duration if duration is not None else case.scenario.duration_s)
+        rules = tuple(case.scenario.impairments) + tuple(impairments)
+        case = with_delay_rules(case, rules)  # the lifetimes cover every configured delay
+        keys = Keys(run_id)
+        plant = PlantLogic(case, keys, control)
+        p_ref, schedule = operating_point(plant.sim.plant, plant.sim.x)
+        prm = build_agent_params(case, p_ref, schedule)
+        per = periods_of(case)
+        comp = component_params(case, p_ref)
+        sp = system_params(per.system * per.tick, float(case.control["eagc"]["Q_system"]),
+                           case.areas.R_system)
+        plan = FaultPlan.for_case(case)
+        gen_names = [f"gen/{g}" for g in case.gens.ids]
+        # one bank for every generator agent while none differs from another (agents.bank)
+        bankable = generator_bank and not rules and all(
+            plan.kill_tick(name) is None for name in ("plant", *gen_names))
+        bank = GeneratorBank(case, comp, per, control, keys) if bankable else None
+        make = {} if bank is not None else {
+            f"gen/{g}": (lambda g=g: GenLogic(case, comp, per, control, keys, str(g)))
+            for g in case.gens.ids}
+        make.update({f"area/{a}": (lambda a=a: AreaLogic(case, prm, control, keys, str(a)))
+                     for a in case.areas.ids})
+        make["coordinator"] = lambda: CoordinatorLogic(case, sp, per, control, keys)
+        agents = {name: build() for name, build in make.items()}
+        names = ["plant", *(gen_names if bank is not None else ()), *agents]
+        numbers = {name: Numberer(name) for name in names}
+        batch_numbers = BatchNumbering(numbers)  # the numbers of the bank's and meas batches
+        seed = case.scenario.impairment_seed if seed is None else seed
+        inboxes = {name: inbox_for(rules, seed, name, per.tick) for name in names}
+        inbox: dict[tuple[str, int], Message] = {}
+        start = dict.fromkeys(names, 0)  # tick each process's current life began
+        receivers = {}  # input key -> the processes subscribed to it
+        for name, logic in (("plant", plant), *agents.items()):
+            for key in logic.inputs():
+                receivers.setdefault(key, []).append(name)
+        # the last message each process received, per key
+        held: dict[str, dict[str, Message]] = {name: {} for name in names}
+        sink.metadata("run", {"run_id": run_id, "case": case.name, "control": control,
+                              "clock": "in-process", "speed": "", "duration_s": str(duration),
+                              "eagc_version": package_version(), "git_commit": git_commit(),
+                              "case_file": Path(case.source).name,
+                              "scenario_file": Path(scenario).name if scenario else ""})
+        describe(sink, case, scenario, {"rules": list(rules)}, seed)
+    except BaseException:
+        sink.discard()
+        raise
 
     faulty = bool(plan.ticks)  # without faults nobody is ever down, nobody restarts
     write, receivers_of = sink.write_message, receivers.get

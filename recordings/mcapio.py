@@ -20,8 +20,8 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from recordings.errors import RecordingError
-from recordings.mcapwrite import ChunkedWriter
-from wire.protocol import KINDS, encode, encode_batch, json_schema
+from recordings.mcapwrite import ChunkedWriter, MessageRows
+from wire.protocol import KINDS, batch_form, batch_tails, encode, encode_batch, json_schema
 
 PROFILE = "eagc"
 CHUNK_SIZE = 1024 * 1024
@@ -34,6 +34,7 @@ class McapSink:
     hour-long run)."""
 
     def __init__(self, path: Path, library: str = "eagc"):
+        self._path = Path(path)
         self._fh = open(path, "wb")
         self.w = ChunkedWriter(self._fh, chunk_size=CHUNK_SIZE)
         self.w.start(profile=PROFILE, library=library)
@@ -41,6 +42,8 @@ class McapSink:
                                                    json.dumps(json_schema(k)).encode())
                          for k in KINDS}
         self._channels: dict[str, int] = {}
+        # write_batch's (form, records) per batch layout: its keys and form
+        self._layouts: dict[tuple[tuple[str, ...], int], tuple[Any, MessageRows]] = {}
 
     def channel(self, key: str) -> int:
         ch = self._channels.get(key)
@@ -62,16 +65,27 @@ class McapSink:
         """A message of this process's own, encoded here (publish time = log time)."""
         self.write(key, encode(msg), log_ns, log_ns, msg.seq)
 
-    def write_batch(self, batch, seqs: list[int], log_ns: int) -> list[bytes]:
+    def write_batch(self, batch, seqs: list[int], log_ns: int) -> None:
         """Every message of a ``wire.outputs.OutBatch``, numbered ``seqs``, as its own, at
-        log (and publish) time ``log_ns``; returns their payloads."""
+        log (and publish) time ``log_ns``: ``write_message`` of each, the same bytes,
+        their records packed from the batch's columns (wire.protocol.BatchForm,
+        recordings.mcapwrite.MessageRows) where it has a form."""
         b = batch
-        payloads = encode_batch(b.kind, b.senders, seqs, b.tick, b.t, b.ttl, b.fields,
-                                b.columns)
-        channels, channel = self._channels, self.channel
-        ids = [channels.get(key) or channel(key) for key in b.keys]
-        self.w.add_messages(ids, log_ns, payloads, seqs)
-        return payloads
+        form = batch_form(b.kind, b.senders, b.fields, seqs, b.tick)
+        layout = None if form is None else self._layouts.get((b.keys, id(form)))
+        if layout is None:
+            channels, channel = self._channels, self.channel
+            ids = [channels.get(key) or channel(key) for key in b.keys]
+            if form is None:
+                self.w.add_messages(ids, log_ns, encode_batch(
+                    b.kind, b.senders, seqs, b.tick, b.t, b.ttl, b.fields, b.columns), seqs)
+                return
+            # (the form is kept with its rows: its id names no other while they are held)
+            layout = self._layouts[(b.keys, id(form))] = (
+                form, MessageRows(ids, form.prefixes, form.width))
+        form, rows = layout
+        tails = batch_tails(form, seqs, b.tick, b.t, b.ttl, b.columns)
+        self.w.add_records(rows, rows.pack(seqs, log_ns, log_ns, tails), log_ns)
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
         self.w.add_metadata(name, data)
@@ -87,6 +101,11 @@ class McapSink:
     def close(self) -> None:
         self.w.finish()
         self._fh.close()
+
+    def discard(self) -> None:
+        """Close and remove the file (a run that did not start)."""
+        self._fh.close()
+        self._path.unlink(missing_ok=True)
 
 
 def _check_file(path: Path) -> None:

@@ -43,6 +43,8 @@ MAGIC = b"\x89MCAP0\r\n"
 # opcode, record length, channel id, sequence, log time, publish time (then the payload)
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")
 _MESSAGE_FIXED = _MESSAGE_HEAD.size - 9  # the record's length without its payload
+_SEQUENCE_AT = 11  # offset of the sequence in a message record (log and publish time after it)
+_TIMES = struct.Struct("<QQ")
 # opcode, record length, channel id, byte length of the (log time, offset) pairs
 _INDEX_HEAD = struct.Struct("<BQHI")
 # a chunk index: message start and end time, chunk start offset and length, byte length of
@@ -155,6 +157,26 @@ class ChunkedWriter:
             last = min(bisect_right(ends, before + self._chunk_size - self._size, done), n - 1)
             self._add_run(channel_ids[done:last + 1], log_time, datas[done:last + 1],
                           sequences[done:last + 1], published, sizes[done:last + 1])
+            done = last + 1
+
+    def add_records(self, rows: MessageRows, records: np.ndarray, log_time: int) -> None:
+        """Message records packed by ``rows`` (``MessageRows.pack``) at ``log_time``, in order;
+        a new chunk is begun after the message that fills one, as ``add_messages`` does."""
+        starts, n, done = rows.starts, len(rows.channel_ids), 0
+        while done < n:
+            # the first message whose end passes the chunk's room (or the last), and all
+            # before it, at once
+            room = self._chunk_size - self._size + starts[done]
+            last = min(int(np.searchsorted(starts[done + 1:], room, side="right")) + done, n - 1)
+            begin, end = int(starts[done]), int(starts[last + 1])
+            self._parts.append(records[begin:end].tobytes())
+            self._cids.frombytes(rows.channel_ids[done:last + 1].tobytes())
+            pairs = np.empty((last + 1 - done, 2), np.uint64)
+            pairs[:, 0] = log_time
+            pairs[:, 1] = starts[done:last + 1] - begin + self._size
+            self._pairs.frombytes(pairs.tobytes())
+            self._size += end - begin
+            self._booked(last + 1 - done, log_time)
             done = last + 1
 
     def _add_run(self, channel_ids, log_time: int, datas, sequences, published: int,
@@ -292,3 +314,34 @@ class ChunkedWriter:
         self._write(self._record(Footer(summary_start=summary_start,
                                         summary_offset_start=offset_start, summary_crc=crc)))
         self._write(MAGIC)
+
+
+class MessageRows:
+    """The message records of batches that repeat one layout (wire.protocol.BatchForm on
+    fixed channels), packed by numpy from a template: each record's opcode, length,
+    channel and payload prefix are the template's; a batch fills in every record's
+    sequence, log and publish time and its payload's row (``pack``)."""
+
+    def __init__(self, channel_ids: list[int], prefixes: tuple[bytes, ...], width: int):
+        heads = [_MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(p) + width, cid, 0, 0,
+                                    0) + p for cid, p in zip(channel_ids, prefixes, strict=True)]
+        self.channel_ids = np.asarray(channel_ids, np.uint16)
+        self.starts = np.zeros(len(heads) + 1, np.int64)  # each record's offset, then the end
+        np.cumsum([len(h) + width for h in heads], out=self.starts[1:])
+        self._template = np.frombuffer(b"".join(h + bytes(width) for h in heads), np.uint8)
+        at = self.starts[:-1, None]
+        # the sequence (uint32), log and publish time (uint64 each) of every head
+        self._times = at + _SEQUENCE_AT + np.arange(20)
+        self._rows = (at + np.array([len(h) for h in heads])[:, None]) + np.arange(width)
+
+    def pack(self, sequences: list[int], log_time: int, published: int, rows: np.ndarray
+             ) -> np.ndarray:
+        """The records (uint8) of one batch: ``rows`` are their payloads' rows."""
+        out = self._template.copy()
+        n = len(sequences)
+        times = np.empty((n, 20), np.uint8)
+        times[:, :4] = np.asarray(sequences, "<u4").view(np.uint8).reshape(n, 4)
+        times[:, 4:] = np.frombuffer(_TIMES.pack(log_time, published), np.uint8)
+        out[self._times] = times
+        out[self._rows] = rows
+        return out

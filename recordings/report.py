@@ -15,7 +15,7 @@ import numpy as np
 from recordings.errors import RecordingError
 from recordings.mcapio import Recording, case_from_recording, iter_messages, open_recording
 from recordings.metrics import case_summary
-from recordings.trajectory import TrajectoryBuilder, trajectories
+from recordings.trajectory import BOOK_EVERY, TrajectoryBuilder, trajectories
 from topology.case import Case
 from wire.faults import FaultPlan
 from wire.protocol import Message, decode_or_none, relative_key
@@ -112,36 +112,64 @@ class MessageAccounting:
         self.announced: dict[str, int] = {}
         self.first: dict[str, int] = {}
         self.rejected: dict[str, dict[str, int]] = {}
-        self.sender_of: dict[str, str] = {}
-        self.seqs: dict[str, array] = {}  # per channel, the sequence numbers recorded
+        self._sender_of: dict[str, str] = {}
+        self._seqs: dict[str, array] = {}  # per channel, the sequence numbers recorded
         self.undecodable = 0
         self._rel: dict[str, str] = {}
-        self._batch_seqs: dict[tuple[str, ...], tuple[list, list]] = {}  # add_numbers' channels
+        # add_numbers' batches not yet booked, per set of keys: [channels, their numbers,
+        # the last batch's senders, each batch's sequence numbers]; and the keys they hold
+        self._pending: dict[tuple[str, ...], list] = {}
+        self._pending_keys: set[str] = set()
+
+    @property
+    def seqs(self) -> dict[str, array]:
+        """Per channel (key without the run prefix), the sequence numbers recorded."""
+        self._book()
+        return self._seqs
+
+    @property
+    def sender_of(self) -> dict[str, str]:
+        """Per channel, the process that sent on it."""
+        self._book()
+        return self._sender_of
 
     def __getstate__(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k != "_batch_seqs"}
-
-    def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state, _batch_seqs={})
+        self._book()
+        return self.__dict__
 
     def add_numbers(self, keys: tuple[str, ...], senders: tuple[str, ...],
                     seqs: list[int]) -> None:
-        """``add`` of data messages (not eos) known by key, sender and sequence number."""
+        """``add`` of data messages (not eos) known by key, sender and sequence number; a
+        batch of many is booked with the others of its keys when the numbers are read."""
         if len(keys) == 1:  # one message (a recorder's): no batch to look up
             self._add_number(keys[0], senders[0], seqs[0])
             return
-        found = self._batch_seqs.get(keys)
-        if found is None:  # the channels of a batch's keys, once per set of keys
+        pending = self._pending.get(keys)
+        if pending is None:
+            if not self._pending_keys.isdisjoint(keys):  # keep each channel in order
+                self._book()
             rels, numbers = zip(*map(self._channel, keys), strict=True)
-            found = self._batch_seqs[keys] = (list(rels), list(numbers))
-        rels, numbers = found
-        self.sender_of.update(zip(rels, senders, strict=True))
-        for channel, seq in zip(numbers, seqs, strict=True):
-            channel.append(seq)
+            pending = self._pending[keys] = [rels, numbers, senders, []]
+            self._pending_keys.update(keys)
+        pending[2] = senders
+        pending[3].append(seqs)
+        if len(pending[3]) >= BOOK_EVERY:
+            self._book()
+
+    def _book(self) -> None:
+        """The pending batches' numbers into each channel's, in order."""
+        for rels, numbers, senders, batches in self._pending.values():
+            self._sender_of.update(zip(rels, senders, strict=True))
+            block = np.array(batches, np.int64).T.copy()  # a row per channel
+            for channel, row in zip(numbers, block, strict=True):
+                channel.frombytes(row.tobytes())
+        self._pending, self._pending_keys = {}, set()
 
     def _add_number(self, key: str, sender: str, seq: int) -> None:
+        if key in self._pending_keys:
+            self._book()
         rel, numbers = self._channel(key)
-        self.sender_of[rel] = sender
+        self._sender_of[rel] = sender
         numbers.append(seq)
 
     def _channel(self, key: str) -> tuple[str, array]:
@@ -150,9 +178,9 @@ class MessageAccounting:
         rel = self._rel.get(key)
         if rel is None:
             rel = self._rel[key] = relative_key(key)
-        numbers = self.seqs.get(rel)
+        numbers = self._seqs.get(rel)
         if numbers is None:
-            numbers = self.seqs[rel] = array("q")
+            numbers = self._seqs[rel] = array("q")
         return rel, numbers
 
     def add(self, key: str, msg: Message | None) -> None:

@@ -34,6 +34,11 @@ _TAKE = {"meas": ("omega", "p_e", "p_m"), "zc": ("z_c",), "u": ("u",),
          "tie": ("tie_export", "freq"), "zr": ("z_r",), "us": ("z_s",)}
 
 
+# batches of one set of keys held before they are booked into the keys' rows (one Python
+# float object each while held)
+BOOK_EVERY = 256
+
+
 class TrajectoryBuilder:
     """The arrays of ``trajectories``, built one message at a time (the recorder feeds it
     as messages arrive); it keeps only the values the arrays need, per key: their ticks and
@@ -51,11 +56,17 @@ class TrajectoryBuilder:
         self._grid = (array("q"), array("d"))
         # key -> (layer, id, kind, the value names taken, or None: not taken)
         self._parts: dict[str, tuple[str, str, str, tuple[str, ...] | None]] = {}
-        self._batch_rows: dict[tuple[str, ...], list] = {}  # add_columns' rows, per keys
+        # add_columns' batches not yet booked into the rows, per set of keys: [each key's
+        # (position, row), the value columns taken, each batch's tick and columns]; and the
+        # keys they hold
+        self._pending: dict[tuple[str, ...], list] = {}
+        self._pending_keys: set[str] = set()
 
     def add(self, key: str, msg: Message | None) -> None:
         if msg is None:
             return
+        if key in self._pending_keys:
+            self._book()
         parts = self._parts.get(key)
         if parts is None:
             parts = self._parts[key] = self._parts_of(key)
@@ -81,15 +92,27 @@ class TrajectoryBuilder:
         take = _TAKE.get(kind)
         if take is None:  # a kind the arrays take nothing of
             return
-        targets = self._batch_rows.get(keys)
-        if targets is None:  # the rows of a batch's keys, once per set of keys
-            targets = self._batch_rows[keys] = self._rows_of(keys)
-        picked = [columns[fields.index(f)] for f in take]
-        if len(targets) < len(keys):  # some keys the arrays take nothing of
-            picked = [[col[i] for i, _ in targets] for col in picked]
-        for (_, (ticks, values)), *row in zip(targets, *picked, strict=True):
-            ticks.append(tick)
-            values.extend(row)
+        pending = self._pending.get(keys)
+        if pending is None or pending[1] != fields:
+            if not self._pending_keys.isdisjoint(keys):  # keep each row in order
+                self._book()
+            pending = self._pending[keys] = [self._rows_of(keys), fields,
+                                             [fields.index(f) for f in take], [], []]
+            self._pending_keys.update(keys)
+        pending[3].append(tick)
+        pending[4].append([columns[i] for i in pending[2]])
+        if len(pending[3]) >= BOOK_EVERY:
+            self._book()
+
+    def _book(self) -> None:
+        """The pending batches' ticks and values into each key's row, in order."""
+        for targets, _, _, ticks, columns in self._pending.values():
+            tick_bytes = np.asarray(ticks, np.int64).tobytes()
+            values = np.array(columns, np.float64)  # (batch, value taken, key)
+            for i, (row_ticks, row_values) in targets:
+                row_ticks.frombytes(tick_bytes)
+                row_values.frombytes(values[:, :, i].tobytes())
+        self._pending, self._pending_keys = {}, set()
 
     def _rows_of(self, keys: tuple[str, ...]) -> list[tuple[int, tuple[array, array]]]:
         """(position, row) of each of ``keys`` whose values the arrays take."""
@@ -105,10 +128,8 @@ class TrajectoryBuilder:
         return out
 
     def __getstate__(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k != "_batch_rows"}
-
-    def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state, _batch_rows={})
+        self._book()
+        return self.__dict__
 
     def _parts_of(self, key: str) -> tuple[str, str, str, tuple[str, ...] | None]:
         chunks = key.split("/")
@@ -122,6 +143,7 @@ class TrajectoryBuilder:
         return layer, ident, kind, take
 
     def arrays(self) -> dict[str, np.ndarray]:
+        self._book()
         case, gens, areas = self.case, self.gens, self.areas
         gi = {g: i for i, g in enumerate(gens)}
         ai = {a: i for i, a in enumerate(areas)}

@@ -16,11 +16,13 @@ wrote before stays a readable (recoverable) file.
 
 from __future__ import annotations
 
+import os
 import pickle
 import signal
 import struct
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -41,13 +43,22 @@ class WriterProcess:
                                           stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                           stderr=subprocess.PIPE)
         _widen_pipe(self._proc.stdin)
+        self._path = Path(path)
+        # the fed summarizer comes back in a file of its own, in memory where the system has
+        # a place for it (29 MB for 20 s of a 2000-bus run: through the pipe, read in 32 kB
+        # pieces, it took a tenth of a second longer; on disk 60 ms longer)
+        fd, summary = tempfile.mkstemp(prefix="eagc-summary-", suffix=".pickle",
+                                       dir=_memory_dir())
+        os.close(fd)
+        self._summary = Path(summary)
         # what is written, in call order: (key, payload, log ns, publish ns, seq) as sent,
         # (key, a message's fields, log ns) of the caller's own, encoded by the writer, or
         # (_BATCH_RECORD, an OutBatch, its seqs, log ns): messages of the caller's own
         self._pending: list[tuple] = []
         self._held = 0  # messages in _pending
+        self._layouts: dict[tuple[tuple[str, ...], tuple[str, ...]], int] = {}  # batches' keys
         self._closed = False
-        self._frame(_CALL, pickle.dumps((str(path), library, summarizer)))
+        self._frame(_CALL, pickle.dumps((str(path), library, summarizer, summary)))
 
     def write(self, key: str, data: bytes, recv_ns: int, sent_ns: int, seq: int) -> None:
         self._pending.append((key, data, recv_ns, sent_ns or recv_ns, seq))
@@ -65,8 +76,15 @@ class WriterProcess:
 
     def write_batch(self, batch, seqs: list[int], log_ns: int) -> None:
         """Every message of a ``wire.outputs.OutBatch`` (numbered ``seqs``), as
-        ``write_message`` of each, built and encoded by the writer."""
-        self._pending.append((_BATCH_RECORD, batch, seqs, log_ns))
+        ``write_message`` of each, built and encoded by the writer. Its keys and senders go
+        to the writer once per layout (a 2000-bus run repeats a few layouts of ~400 keys
+        every tick), then by number."""
+        layout = self._layouts.get((batch.keys, batch.senders))
+        if layout is None:
+            layout = self._layouts[(batch.keys, batch.senders)] = len(self._layouts)
+            self._pending.append((_LAYOUT_RECORD, layout, batch.keys, batch.senders))
+        self._pending.append((_BATCH_RECORD, layout, batch._replace(keys=(), senders=()),
+                              seqs, log_ns))
         self._held += len(seqs)
         if self._held >= BATCH_MESSAGES:
             self._send()
@@ -100,29 +118,51 @@ class WriterProcess:
         last = err.decode(errors="replace").strip().splitlines()
         return last[-1] if last else f"exit code {self._proc.returncode}"
 
+    def discard(self) -> None:
+        """Stop the writer and remove its file (a run that did not start)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._proc.kill()
+        self._proc.communicate()
+        self._path.unlink(missing_ok=True)
+        self._summary.unlink(missing_ok=True)
+
     def close(self) -> Any | None:
         """Write what is pending, finish the file; returns the summarizer fed in the writer."""
         if self._closed:
             return None
         self._closed = True
-        self._send()
-        self._frame(_END, b"")
         try:
-            out, err = self._proc.communicate(timeout=600)
-        except subprocess.TimeoutExpired:  # never leave an orphan
-            self._proc.kill()
-            self._proc.communicate()
-            raise RecordingError("the recording writer did not finish its file") from None
-        if self._proc.returncode != 0 or not out:
-            last = err.decode(errors="replace").strip().splitlines()
-            raise RecordingError("the recording writer failed: "
-                                 + (last[-1] if last else f"exit code {self._proc.returncode}"))
-        return pickle.loads(out)
+            self._send()
+            self._frame(_END, b"")
+            try:
+                out, err = self._proc.communicate(timeout=600)
+            except subprocess.TimeoutExpired:  # never leave an orphan
+                self._proc.kill()
+                self._proc.communicate()
+                raise RecordingError("the recording writer did not finish its file") from None
+            if self._proc.returncode != 0 or out != _DONE:
+                last = err.decode(errors="replace").strip().splitlines()
+                raise RecordingError("the recording writer failed: "
+                                     + (last[-1] if last else f"exit code {self._proc.returncode}"))
+            return pickle.loads(self._summary.read_bytes())
+        finally:
+            self._summary.unlink(missing_ok=True)
 
 
 _BATCH, _CALL, _END = 1, 2, 0  # frame kinds
-_BATCH_RECORD = "batch"  # first field of a pending OutBatch
+_DONE = b"done\n"  # the writer's stdout once the file and the summarizer are written
+_BATCH_RECORD = "batch"  # first field of a pending OutBatch (its keys and senders by number)
+_LAYOUT_RECORD = "layout"  # first field of a batch layout's number, keys and senders
 _FRAME_HEAD = struct.Struct("<BQ")  # kind, bytes
+
+
+def _memory_dir() -> str | None:
+    """A directory in memory (Linux's /dev/shm) if this process may write there, else None
+    (the system's temporary directory)."""
+    shm = "/dev/shm"
+    return shm if os.path.isdir(shm) and os.access(shm, os.W_OK) else None
 
 
 PIPE_BYTES = 1 << 20  # the pipe to the writer holds a batch or more (Linux's default limit)
@@ -153,25 +193,32 @@ def _read_frame(stream) -> tuple[int, bytes]:
 
 def serve() -> None:
     """The writer: unframe each batch into the MCAP file and the summarizer until the end,
-    finish the file, print the fed summarizer (pickled) on stdout."""
+    finish the file, write the fed summarizer (pickled) to the file named in the first
+    frame, then say so on stdout."""
     from recordings.mcapio import McapSink
-    from wire.protocol import batch_passes, decode_or_none, encode
+    from wire.protocol import batch_passes, decode_or_none, encode, encode_batch
 
     die_with_supervisor()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C is the caller's: it closes us
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
-    path, library, summarizer = pickle.loads(_read_frame(stdin)[1])
+    path, library, summarizer, summary = pickle.loads(_read_frame(stdin)[1])
     sink = McapSink(Path(path), library=library)
     add = summarizer.add if summarizer is not None else None
     add_columns = getattr(summarizer, "add_columns", None)  # a batch at once, if it can
+    layouts: dict[int, dict[str, tuple[str, ...]]] = {}  # the caller's batch layouts
     try:
         while (frame := _read_frame(stdin))[0] != _END:
             kind, data = frame
             if kind == _BATCH:
                 for record in pickle.loads(data):
-                    if len(record) == 4:  # the caller's own messages, a batch of them
-                        _, b, seqs, log_ns = record
-                        payloads = sink.write_batch(b, seqs, log_ns)
+                    if record[0] == _LAYOUT_RECORD:  # a batch layout's keys and senders
+                        _, number, keys, senders = record
+                        layouts[number] = {"keys": keys, "senders": senders}
+                        continue
+                    if record[0] == _BATCH_RECORD:  # the caller's own messages, a batch
+                        _, number, b, seqs, log_ns = record
+                        b = b._replace(**layouts[number])
+                        sink.write_batch(b, seqs, log_ns)
                         if add is None:
                             continue
                         # messages that pass decode's checks are what decode would return
@@ -180,6 +227,8 @@ def serve() -> None:
                             add_columns(b.kind, b.keys, b.senders, seqs, b.tick, b.fields,
                                         b.columns)
                         else:
+                            payloads = encode_batch(b.kind, b.senders, seqs, b.tick, b.t,
+                                                    b.ttl, b.fields, b.columns)
                             for key, payload in zip(b.keys, payloads, strict=True):
                                 add(key, decode_or_none(payload))
                         continue
@@ -197,7 +246,8 @@ def serve() -> None:
                 getattr(sink, method)(*args)
     finally:
         sink.close()  # whatever stopped us, the file is finished (a readable recording)
-    stdout.write(pickle.dumps(summarizer))
+    Path(summary).write_bytes(pickle.dumps(summarizer, protocol=pickle.HIGHEST_PROTOCOL))
+    stdout.write(_DONE)
     stdout.flush()
 
 
@@ -206,3 +256,7 @@ if __name__ == "__main__":
         serve()
     except EOFError as exc:
         raise SystemExit(f"recording writer: {exc}") from None
+    # done: the file is closed and the summary handed over; tearing down the interpreter
+    # (freeing every array the summarizer held) would only delay the caller
+    sys.stderr.flush()
+    os._exit(0)

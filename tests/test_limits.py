@@ -58,6 +58,45 @@ def test_water_fill_meets_the_total_within_every_range(units, total):
         assert np.allclose(ratio, ratio[0], rtol=1e-7, atol=1e-12)
 
 
+def _water_fill_every_point(total, w, lo, hi):
+    """water_fill's reference: g evaluated at every breakpoint, the first piece that holds
+    the total (what water_fill finds by bisection)."""
+    act = w > 0
+    out = np.zeros_like(w)
+    lo_a, hi_a, w_a = lo[act], hi[act], w[act]
+    if total >= hi_a.sum() or total <= lo_a.sum():
+        out[act] = hi_a if total >= hi_a.sum() else lo_a
+        return out
+    marks = np.unique(np.concatenate([lo_a / w_a, hi_a / w_a]))
+    points = np.concatenate([[marks[0] - 1.0], marks, [marks[-1] + 1.0]])
+    g = np.array([np.clip(w_a * p, lo_a, hi_a).sum() for p in points])
+    i = int(np.argmax((g[:-1] <= total) & (total <= g[1:])))
+    mid = 0.5 * (points[i] + points[i + 1])
+    free = (w_a * mid > lo_a) & (w_a * mid < hi_a)
+    lam = points[i] + (total - g[i]) / np.sum(w_a[free])
+    out[act] = np.clip(w_a * lam, lo_a, hi_a)
+    return out
+
+
+def test_water_fill_finds_the_piece_every_point_would():
+    """The bisection over g's breakpoints gives what evaluating g at all of them gives, to
+    the bit, for areas of up to 400 units (some not live, some with an empty range), and
+    totals at a breakpoint."""
+    rng = np.random.default_rng(3)
+    for trial in range(400):
+        n = int(rng.integers(1, 400))
+        w = rng.uniform(0.1, 2.0, n) * (rng.random(n) > 0.1)
+        lo, hi = -rng.uniform(0, 1, n), rng.uniform(0, 1, n)
+        hi[rng.random(n) < 0.1] = 0.0
+        if not (w > 0).any():
+            continue
+        act = w > 0
+        total = (rng.uniform(-1.2, 1.2) * hi[act].sum() if trial % 4
+                 else float(np.clip(w[act] * (hi[act] / w[act])[0], lo[act], hi[act]).sum()))
+        assert np.array_equal(water_fill(total, w, lo, hi),
+                              _water_fill_every_point(total, w, lo, hi)), trial
+
+
 def test_water_fill_without_binding_bounds_is_the_plain_split():
     w = np.array([1.0, 2.0, 1.0])
     v = water_fill(0.4, w, np.full(3, -1.0), np.full(3, 1.0))

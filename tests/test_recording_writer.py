@@ -249,3 +249,140 @@ def _grouped_against_single(n_units: int) -> None:
         w.finish()
         files.append(buf.getvalue())
     assert files[0] == files[1] and len(files[0]) > 20 * 4 * 1024  # many chunks
+
+
+def test_batch_records_packed_from_columns_are_the_messages_one_at_a_time(tmp_path):
+    """McapSink.write_batch packs a batch's records from its columns (wire.protocol.
+    BatchForm, recordings.mcapwrite.MessageRows): the file is byte for byte the one
+    ``write_message`` of each message writes, across chunk boundaries, sequence numbers
+    and ticks of every msgpack width, batches of mixed widths and layouts that repeat."""
+    import recordings.mcapio as mcapio
+    from recordings.mcapio import McapSink
+    from wire.outputs import OutBatch
+    from wire.protocol import KINDS, batch_form
+
+    rng = np.random.default_rng(5)
+    layouts = []
+    for kind, n in (("u", 40), ("meas", 17), ("zc", 3), ("cmd", 25)):
+        senders = tuple("plant" if kind == "meas" else f"gen/G{i}{'x' * (i % 4)}"
+                        for i in range(n))
+        layouts.append((kind, senders, tuple(f"eagc/t/gen/G{i}/{kind}" for i in range(n))))
+    starts = [0, 120, 250, 65530, 2**32 - 40]
+    files = []
+    old_chunk = mcapio.CHUNK_SIZE
+    mcapio.CHUNK_SIZE = 8 * 1024  # many chunks, each filled inside a batch
+    try:
+        for batched in (False, True):
+            sink = McapSink(tmp_path / f"{batched}.mcap")
+            for _, _, keys in layouts:  # (a batch registers its channels before its records)
+                for key in keys:
+                    sink.channel(key)
+            rng = np.random.default_rng(5)
+            for k in range(60):
+                for kind, senders, keys in layouts:
+                    fields = tuple(KINDS[kind].fields)
+                    first = starts[(k // 12) % len(starts)] + k % 12
+                    seqs = [first] * len(keys)
+                    if k % 9 == 4:  # two widths in one batch: no form, encoded one by one
+                        seqs[0] = 100 if first >= 128 else 200
+                    tick = [k, 200 + k, 70000 + k][k % 3]
+                    columns = tuple(rng.normal(size=len(keys)).tolist() for _ in fields)
+                    batch = OutBatch(kind, senders, keys, tick, tick * 0.02, 0.2, fields,
+                                     columns)
+                    if batched:
+                        sink.write_batch(batch, seqs, 10_000 + k)
+                    else:
+                        for key, msg in zip(keys, batch.messages(seqs), strict=True):
+                            sink.write_message(key, msg, 10_000 + k)
+            sink.close()
+            files.append((tmp_path / f"{batched}.mcap").read_bytes())
+    finally:
+        mcapio.CHUNK_SIZE = old_chunk
+    assert files[0] == files[1]
+    assert files[0].count(b"\x28\xb5\x2f\xfd") > 20  # zstd frames: many chunks
+    assert batch_form("u", ("a", "b"), ("u",), [127, 128], 0) is None  # two widths
+    assert batch_form("u", ("a", "b"), ("u",), [128, 255], 0) is not None
+
+
+def test_the_summary_of_batches_interleaved_with_single_messages(tmp_path):
+    """RunSummarizer books batches in bulk: a single message on a key of held batches, more
+    batches than are held at once, a layout sharing keys with another, and a pickled
+    summarizer all give the arrays and counts of adding each message."""
+    import pickle
+
+    from recordings.report import RunSummarizer
+    from recordings.trajectory import BOOK_EVERY
+    from topology import load_case
+    from wire.outputs import OutBatch
+    from wire.protocol import KINDS, Keys, grid_area_names
+
+    case = load_case("five_bus")
+    one, batched = RunSummarizer(case, "eagc", 1.0), RunSummarizer(case, "eagc", 1.0)
+    gens = [str(g) for g in case.gens.ids]
+    keys = Keys("r")
+    rng = np.random.default_rng(8)
+    fields = tuple(KINDS["u"].fields)
+    whole = tuple(keys.u(g) for g in gens)
+    grid_fields = ("load_p", "res_p", "energy_residual",
+                   *grid_area_names([str(a) for a in case.areas.ids]))
+    for k in range(BOOK_EVERY + 40):
+        grid = Message_of("grid", "plant", k, k, grid_fields, [0.5] * len(grid_fields))
+        one.add(keys.grid(), grid)  # the arrays' ticks
+        batched.add(keys.grid(), grid)
+        # a second layout over the same keys; at some ticks both, and a unit's u on its own
+        # after them (at one tick, the message recorded last is the one the arrays hold)
+        parts = ([whole[2:]] if k % 10 == 5 else []) + [whole if k % 3 else whole[1:]]
+        for part in parts:
+            senders = tuple(f"gen/{key.split('/')[3]}" for key in part)
+            columns = tuple(rng.normal(size=len(part)).tolist() for _ in fields)
+            batch = OutBatch("u", senders, part, k, 0.02 * k, 0.2, fields, columns)
+            for key, msg in zip(part, batch.messages([k] * len(part)), strict=True):
+                one.add(key, msg)
+            batched.add_columns("u", part, senders, [k] * len(part), k, fields, columns)
+        if k % 50 == 7:
+            msg = Message_of("u", f"gen/{gens[2]}", k, k, fields, [0.5])
+            one.add(whole[2], msg)
+            batched.add(whole[2], msg)
+    back = pickle.loads(pickle.dumps(batched))
+    for other in (batched, back):
+        a, b = one.traj.arrays(), other.traj.arrays()
+        for name in a:
+            assert np.array_equal(a[name], b[name], equal_nan=True), name
+        assert one.accounting.seqs == other.accounting.seqs
+        assert one.accounting.sender_of == other.accounting.sender_of
+    assert np.isfinite(one.traj.arrays()["u"]).sum() > len(gens) * BOOK_EVERY
+
+
+def Message_of(kind, sender, seq, tick, fields, values):
+    from wire.protocol import Message
+
+    return Message(kind, sender, seq, tick, 0.02 * tick, 0.2, dict(zip(fields, values,
+                                                                        strict=True)))
+
+
+def test_a_run_that_cannot_start_leaves_no_file_and_no_writer(tmp_path):
+    """record_in_process starts its writer first; a case that fails to build (here a
+    scenario naming no such file) stops it and removes the file; a finished run leaves no
+    hand-over file of its summary."""
+    import glob
+    import tempfile
+
+    import pytest
+
+    from eagc.inprocess import record_in_process
+    from recordings.report import RunSummarizer
+    from recordings.writer import _memory_dir
+    from topology import load_case
+
+    where = _memory_dir() or tempfile.gettempdir()
+    before = set(glob.glob(f"{where}/eagc-summary-*"))
+    case = load_case("five_bus")
+    with pytest.raises(Exception, match="nosuch"):
+        record_in_process(case, "eagc", tmp_path / "x.mcap", 1.0,
+                          scenario=str(tmp_path / "nosuch.toml"),
+                          summarizer=RunSummarizer(case, "eagc", 1.0))
+    assert not (tmp_path / "x.mcap").exists()
+    s = RunSummarizer(case, "eagc", 1.0)
+    record_in_process(case, "eagc", tmp_path / "y.mcap", 1.0, summarizer=s)
+    assert (tmp_path / "y.mcap").stat().st_size > 1000 and s.summary()["messages"]
+    assert set(glob.glob(f"{where}/eagc-summary-*")) == before

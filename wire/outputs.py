@@ -48,6 +48,10 @@ class OutBatch(NamedTuple):
     def messages(self, seqs: list[int]) -> list[Message]:
         """Its messages with their sequence numbers (``Numberer.take`` of each sender)."""
         k, t, ttl, kind, fields = self.tick, self.t, self.ttl, self.kind, self.fields
+        if len(fields) == 1:  # (a command, a u) one value each: no row to unpack
+            (name,), (column,) = fields, self.columns
+            return [Message(kind, sender, seq, k, t, ttl, {name: x})
+                    for sender, seq, x in zip(self.senders, seqs, column, strict=True)]
         return [Message(kind, sender, seq, k, t, ttl, dict(zip(fields, row, strict=True)))
                 for sender, seq, *row in zip(self.senders, seqs, *self.columns, strict=True)]
 

@@ -395,52 +395,96 @@ _VALUE_CHECKS = {kind: _value_checks(spec.fields) for kind, spec in KINDS.items(
 def encode_batch(kind: str, senders: tuple[str, ...], seqs: list[int], tick: int, t: float,
                  ttl: float, fields: tuple[str, ...], columns) -> list[bytes]:
     """``encode`` of each message of a batch (wire.outputs.OutBatch: one kind and tick, a
-    sender, sequence number and row of ``columns`` each), byte for byte, with what the
-    messages share packed once. A kind whose values ``encode`` orders otherwise, or a
-    negative tick, takes ``encode`` itself for each."""
-    if tick < 0 or fields != _FIELD_ORDER[kind] or kind in _MEMBER_FIELD:
+    sender, sequence number and row of ``columns`` each), byte for byte: each message's
+    ``BatchForm`` prefix and its row of ``batch_tails``. A batch without a form (values
+    ``encode`` orders otherwise, a negative number, sequence numbers of several widths)
+    takes ``encode`` itself for each."""
+    form = batch_form(kind, senders, fields, seqs, tick)
+    if form is None:
         return [encode(Message(kind, s, q, tick, t, ttl, dict(zip(fields, row, strict=True))))
                 for s, q, *row in zip(senders, seqs, *columns, strict=True)]
+    block, width = batch_tails(form, seqs, tick, t, ttl, columns).tobytes(), form.width
+    return [prefix + block[i * width:(i + 1) * width]
+            for i, prefix in enumerate(form.prefixes)]
+
+
+class BatchForm(NamedTuple):
+    """The bytes of a batch's messages whose sequence numbers share one msgpack width: the
+    payload of message i is ``prefixes[i]`` (its envelope up to the sequence number's value:
+    the map header, "v", "kind", "from" and the number's marker) then row i of
+    ``batch_tails``, every row ``width`` bytes: the number's value, "tick", "t", "ttl", "val"
+    and the values, each a name, 0xcb and a big-endian float64."""
+
+    prefixes: tuple[bytes, ...]
+    seq_dtype: str  # the sequence number's value after its marker (numpy dtype)
+    width: int  # bytes of a row
+    shared_at: int  # where the batch's tick, t and ttl begin in a row
+    values_at: tuple[int, ...]  # where each value's float64 begins in a row
+    rest: np.ndarray  # a row's bytes that no batch of this form changes (uint8, width)
+
+
+# a non-negative int's msgpack form by size: its upper bound, marker and value's dtype
+_UINT_FORMS = ((0x80, b"", ">u1"), (0x100, b"\xcc", ">u1"), (0x10000, b"\xcd", ">u2"),
+               (0x100000000, b"\xce", ">u4"))
+
+
+def _uint_form(n: int) -> int:
+    """Index in _UINT_FORMS of the form msgpack writes ``n`` in (len: none fits)."""
+    for i, (bound, _, _) in enumerate(_UINT_FORMS):
+        if 0 <= n < bound:
+            return i
+    return len(_UINT_FORMS)
+
+
+def batch_form(kind: str, senders: tuple[str, ...], fields: tuple[str, ...], seqs: list[int],
+               tick: int) -> BatchForm | None:
+    """The form of a batch's messages (see BatchForm), or None where there is none: a kind
+    whose values ``encode`` orders otherwise, other fields, a tick or sequence number that
+    is negative or past 32 bits, or sequence numbers of more than one width."""
+    if not seqs or fields != _FIELD_ORDER.get(kind) or kind in _MEMBER_FIELD:
+        return None
+    lo, hi = min(seqs), max(seqs)
+    form, tick_form = _uint_form(lo), _uint_form(tick)
+    if form == len(_UINT_FORMS) or form != _uint_form(hi) or tick_form == len(_UINT_FORMS):
+        return None
+    return _batch_form(kind, senders, fields, form, tick_form)
+
+
+@functools.lru_cache(maxsize=256)
+def _batch_form(kind: str, senders: tuple[str, ...], fields: tuple[str, ...], form: int,
+                tick_form: int) -> BatchForm:
+    _, marker, seq_dtype = _UINT_FORMS[form]
+    seq_width = np.dtype(seq_dtype).itemsize
+    # tick (its marker, value), t and ttl (0xcb, float64 each) at shared_at
+    tick_width = len(_UINT_FORMS[tick_form][1]) + np.dtype(_UINT_FORMS[tick_form][2]).itemsize
     val_head, names_cb = _value_heads(fields)
+    shared = len(_TICK) + tick_width + len(_T) + 9 + len(_TTL) + 9
+    rest = bytearray(seq_width + shared) + val_head
+    values_at = []
+    for name in names_cb:
+        rest += name
+        values_at.append(len(rest))
+        rest += bytes(8)
+    return BatchForm(tuple(_envelope_head(kind, s) + marker for s in senders), seq_dtype,
+                     len(rest), seq_width, tuple(values_at),
+                     np.frombuffer(bytes(rest), np.uint8))
+
+
+def batch_tails(form: BatchForm, seqs: list[int], tick: int, t: float, ttl: float,
+                columns) -> np.ndarray:
+    """Every message's row of a batch of ``form`` (uint8, one row of ``form.width`` bytes a
+    message; see BatchForm), built column by column."""
+    n = len(seqs)
+    rows = np.empty((n, form.width), np.uint8)
+    rows[:] = form.rest
+    at = form.shared_at
+    rows[:, :at] = np.asarray(seqs, form.seq_dtype).view(np.uint8).reshape(n, at)
     shared = b"".join([_TICK, _uint(int(tick)), _T, _FLOAT.pack(0xCB, float(t)), _TTL,
-                       _FLOAT.pack(0xCB, float(ttl)), val_head])
-    if len(seqs) < _BULK_FROM:  # a few messages: their values packed one message at a time
-        pack = _values_struct(names_cb).pack
-        values = [pack(*[x for pair in zip(names_cb, map(float, row), strict=True)
-                         for x in pair]) for row in zip(*columns, strict=True)]
-    else:  # every message's values (each name, 0xcb, its float64) packed at once: a record
-        # per message of a structured array (big-endian doubles, as msgpack writes them)
-        layout = _values_layout(names_cb)
-        block = np.empty(len(seqs), layout)
-        for i, (name, column) in enumerate(zip(names_cb, columns, strict=True)):
-            block[f"n{i}"] = name
-            block[f"x{i}"] = column
-        packed, size = block.tobytes(), layout.itemsize
-        values = [packed[i * size:(i + 1) * size] for i in range(len(seqs))]
-    out = []
-    for i, (sender, seq, value) in enumerate(zip(senders, seqs, values, strict=True)):
-        if seq < 0:
-            out.append(encode(Message(kind, sender, seq, tick, t, ttl,
-                                      {f: c[i] for f, c in zip(fields, columns, strict=True)})))
-            continue
-        out.append(b"".join((_envelope_head(kind, sender), _uint(seq), shared, value)))
-    return out
-
-
-_BULK_FROM = 24  # messages in a batch from which a structured array packs faster
-
-
-@functools.lru_cache(maxsize=64)
-def _values_struct(names_cb: tuple[bytes, ...]) -> struct.Struct:
-    """Each value's name (and 0xcb) then its float64, packed in one call."""
-    return struct.Struct(">" + "".join(f"{len(n)}sd" for n in names_cb))
-
-
-@functools.lru_cache(maxsize=64)
-def _values_layout(names_cb: tuple[bytes, ...]) -> np.dtype:
-    """Each value's name (and 0xcb) then its float64 (big-endian), unpadded."""
-    return np.dtype([item for i, n in enumerate(names_cb)
-                     for item in ((f"n{i}", f"S{len(n)}"), (f"x{i}", ">f8"))])
+                       _FLOAT.pack(0xCB, float(ttl))])
+    rows[:, at:at + len(shared)] = np.frombuffer(shared, np.uint8)
+    for start, column in zip(form.values_at, columns, strict=True):
+        rows[:, start:start + 8] = np.asarray(column, ">f8").view(np.uint8).reshape(n, 8)
+    return rows
 
 
 def columns_pass(kind: str, fields: tuple[str, ...], columns) -> bool:
