@@ -48,6 +48,7 @@ class GeneratorBank:
         self.cmd_ttl = np.full(n, -np.inf)
         self._u_ttl, self._zc_ttl = periods.ttl(1), periods.ttl(periods.area)  # s
         self._decay = periods.decay(1)
+        self._cmd_rows: dict[tuple[str, ...], np.ndarray] = {}  # take_command_columns' rows
 
     def take_commands(self, cmds: list[Message | None]) -> None:
         """The area commands that arrived for this tick (None: none for that unit)."""
@@ -55,6 +56,17 @@ class GeneratorBank:
             if msg is not None:
                 self.cmd_v_up[i] = msg.val["v_up"]
                 self.cmd_t[i], self.cmd_ttl[i] = msg.t, msg.ttl
+
+    def take_command_columns(self, batch: OutBatch) -> None:
+        """``take_commands`` of a batch of area commands (wire.outputs.OutBatch, one time
+        stamp), column by column."""
+        rows = self._cmd_rows.get(batch.keys)
+        if rows is None:
+            where = {key: i for i, key in enumerate(self.cmd_keys)}
+            rows = self._cmd_rows[batch.keys] = np.array([where[key] for key in batch.keys],
+                                                         np.intp)
+        self.cmd_v_up[rows] = batch.columns[batch.fields.index("v_up")]
+        self.cmd_t[rows], self.cmd_ttl[rows] = batch.t, batch.ttl
 
     def step(self, k: int, p_e: np.ndarray) -> list[OutBatch]:
         """Tick k with every unit's measured P_e (pu): u of every unit, and z_c at the

@@ -134,6 +134,7 @@ class AreaLogic:
         self.us: Message | None = None  # last usable coordinator command
         self.z_c = np.zeros(len(self.gens))  # last usable z_c of each generator (held)
         self.limited = np.zeros(len(self.gens))  # and its limit flag (agents.limits)
+        self._zc_rows: dict[tuple[str, ...], tuple] = {}  # take_zc_columns' rows, per keys
         self.zc_at = np.full(len(self.gens), -np.inf)  # its time and time to live, s
         self.zc_ttl = np.zeros(len(self.gens))
         self.tie = (self.area_prm.tie_schedule, 1.0)  # last usable (export, freq)
@@ -183,6 +184,24 @@ class AreaLogic:
                 need.append((self.us_key, due))
             need += [(key, k) for key in self.zc_keys]
         return need
+
+    def take_zc_columns(self, keys: tuple[str, ...], z_c: list[float], limited: list[float],
+                        t: float, ttl: float) -> set[str]:
+        """What ``step`` takes from its generators' zc messages, from a batch of them (one
+        time stamp; wire.outputs.OutBatch's columns; eagc.inprocess): each of its units
+        among ``keys``. Returns the keys it took (step then needs none of them)."""
+        at = self._zc_rows.get(keys)
+        if at is None:
+            mine = {key: j for j, key in enumerate(self.zc_keys)}
+            rows = [(i, mine[key]) for i, key in enumerate(keys) if key in mine]
+            at = self._zc_rows[keys] = (np.array([i for i, _ in rows], np.intp),
+                                        np.array([j for _, j in rows], np.intp),
+                                        {keys[i] for i, _ in rows})
+        picked, rows, taken = at
+        self.z_c[rows] = np.asarray(z_c)[picked]
+        self.limited[rows] = np.asarray(limited)[picked]
+        self.zc_at[rows], self.zc_ttl[rows] = t, ttl
+        return taken
 
     def step(self, k: int, msgs: dict[str, Message]) -> list[Out]:
         per, tick = self.per, self.per.tick

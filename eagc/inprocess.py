@@ -118,6 +118,14 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
         raise
 
     faulty = bool(plan.ticks)  # without faults nobody is ever down, nobody restarts
+    # the bank's z_c go into the area agents, and the areas' batches of commands into the
+    # bank, as columns (AreaLogic.take_zc_columns, GeneratorBank.take_command_columns)
+    # where nothing else may see them as messages: no fault (nobody re-synchronises from
+    # them), no observer
+    area_names = [name for name in agents if name.startswith("area/")]
+    zc_to_areas = bank is not None and not faulty and observe is None
+    zc_taken: dict[str, tuple[int, set[str]]] = {}  # per area: tick and keys taken so
+    bank_cmds: dict[int, list[OutBatch]] = {}  # the areas' batches of commands, per tick
     write, receivers_of = sink.write_message, receivers.get
 
     def deliver(key: str, msg: Message) -> None:
@@ -150,6 +158,16 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
         now = time.time_ns() if now is None else now
         seqs = batch_numbers.take(batch) if seqs is None else seqs
         sink.write_batch(batch, seqs, now)
+        if delivered and zc_to_areas and batch.kind == "zc":  # into the areas as columns
+            f = batch.fields
+            z_c, limited = batch.columns[f.index("z_c")], batch.columns[f.index("limited")]
+            for name in area_names:
+                zc_taken[name] = (batch.tick, agents[name].take_zc_columns(
+                    batch.keys, z_c, limited, batch.t, batch.ttl))
+            return
+        if delivered and zc_to_areas and batch.kind == "cmd":  # for the bank, as columns
+            bank_cmds.setdefault(batch.tick, []).append(batch)
+            return
         if delivered or observe is not None:
             for key, msg in zip(batch.keys, batch.messages(seqs), strict=True):
                 if observe is not None:
@@ -161,6 +179,8 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
         """Every generator agent's tick k (agents.bank): measurements and u as arrays."""
         due = per.command_due(k, control)
         if due is not None:  # what a down area did not send is not there
+            for batch in bank_cmds.pop(due, ()):
+                bank.take_command_columns(batch)
             bank.take_commands([inbox.pop((key, due), None) for key in bank.cmd_keys])
         for batch in bank.step(k, plant.generator_measurement(k).p_e):
             emit_batch(batch, delivered=batch.kind != "u")
@@ -177,6 +197,9 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
 
     def run(sender: str, logic, k: int) -> None:
         need = logic.needs(k)
+        if need is not None and sender in zc_taken:  # what it took as columns at tick k
+            tick, taken = zc_taken.pop(sender)
+            need = [(key, t) for key, t in need if t != tick or key not in taken]
         if need is not None:
             emit(sender, logic.step(k, inputs_of(sender, logic, need, k)))
 
@@ -214,6 +237,8 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
             if k % per.system == 0:  # measurements nobody consumes (none is needed so old)
                 for key in [key for key in inbox if key[1] <= k - 2 * per.system]:
                     del inbox[key]
+                for tick in [tick for tick in bank_cmds if tick <= k - 2 * per.system]:
+                    del bank_cmds[tick]
             if k < n_ticks:
                 plant.advance()
             if progress:

@@ -220,10 +220,17 @@ class BranchEliminatedSolver:
         from plant_sim.integrate import sparse_lu
 
         lu = sparse_lu((red if shift is None else red + shift).tocsc(), self.ordering)
-        b, r = self.b, self.r
+        b, r, d, q = self.b, self.r, self.d, self.q
+        m = len(d)
+        # B^-1 of each branch's 2 x 2 block as four diagonals: y = B^-1 r_b elementwise (the
+        # products and sums of Binv @ r_b, without a sparse product's set-up)
+        dd, dq = Binv.diagonal(), Binv.diagonal(m)
+        qd = Binv.diagonal(-m)
+        b_dd, b_qq, b_dq, b_qd = dd[:m], dd[m:], dq, qd
 
         def solve(rhs_: np.ndarray) -> np.ndarray:
-            y = Binv @ rhs_[b]
+            rd, rq = rhs_[d], rhs_[q]
+            y = np.concatenate([b_dd * rd + b_dq * rq, b_qd * rd + b_qq * rq])
             xr = lu.solve(rhs_[r] - Krb @ y)
             out = np.empty(self.n, np.result_type(rhs_, xr))
             out[r] = xr

@@ -36,7 +36,7 @@ _TAKE = {"meas": ("omega", "p_e", "p_m"), "zc": ("z_c",), "u": ("u",),
 
 # batches of one set of keys held before they are booked into the keys' rows (one Python
 # float object each while held)
-BOOK_EVERY = 256
+BOOK_EVERY = 64
 
 
 class TrajectoryBuilder:
