@@ -21,7 +21,15 @@ from mcap.writer import CompressionType, Writer
 
 from recordings.errors import RecordingError
 from recordings.mcapwrite import ChunkedWriter, MessageRows
-from wire.protocol import KINDS, batch_form, batch_tails, encode, encode_batch, json_schema
+from wire.protocol import (
+    BULK_FROM,
+    KINDS,
+    batch_form,
+    batch_tails,
+    encode,
+    encode_batch,
+    json_schema,
+)
 
 PROFILE = "eagc"
 CHUNK_SIZE = 1024 * 1024
@@ -71,7 +79,9 @@ class McapSink:
         their records packed from the batch's columns (wire.protocol.BatchForm,
         recordings.mcapwrite.MessageRows) where it has a form."""
         b = batch
-        form = batch_form(b.kind, b.senders, b.fields, seqs, b.tick)
+        # (a few messages cost less one at a time than a template's set-up)
+        form = batch_form(b.kind, b.senders, b.fields, seqs, b.tick) if len(
+            seqs) >= BULK_FROM else None
         layout = None if form is None else self._layouts.get((b.keys, id(form)))
         if layout is None:
             channels, channel = self._channels, self.channel

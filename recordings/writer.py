@@ -23,6 +23,7 @@ import struct
 import subprocess
 import sys
 import tempfile
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -58,7 +59,22 @@ class WriterProcess:
         self._held = 0  # messages in _pending
         self._layouts: dict[tuple[tuple[str, ...], tuple[str, ...]], int] = {}  # batches' keys
         self._closed = False
-        self._frame(_CALL, pickle.dumps((str(path), library, summarizer, summary)))
+        # the first frame (the summarizer, with its case: 1 MB for a 2000-bus case, more than
+        # the pipe holds) goes out from a thread, so the caller need not wait for the
+        # writer's interpreter to start reading; every later frame waits for it
+        self._opening: threading.Thread | None = threading.Thread(
+            target=self._first_frame, args=(pickle.dumps((str(path), library, summarizer,
+                                                          summary)),), daemon=True)
+        self._opening_failed: RecordingError | None = None
+        self._failure_text: str | None = None
+        self._failure_lock = threading.Lock()
+        self._opening.start()
+
+    def _first_frame(self, data: bytes) -> None:
+        try:
+            self._write_frame(_CALL, data)
+        except RecordingError as exc:
+            self._opening_failed = exc
 
     def write(self, key: str, data: bytes, recv_ns: int, sent_ns: int, seq: int) -> None:
         self._pending.append((key, data, recv_ns, sent_ns or recv_ns, seq))
@@ -105,7 +121,15 @@ class WriterProcess:
             self._pending, self._held = [], 0
 
     def _frame(self, kind: int, data: bytes) -> None:
-        """One length-prefixed frame to the writer (kind _END: the end)."""
+        """One length-prefixed frame to the writer (kind _END: the end), after the first."""
+        if self._opening is not None:
+            self._opening.join()
+            self._opening = None
+            if self._opening_failed is not None:
+                raise self._opening_failed
+        self._write_frame(kind, data)
+
+    def _write_frame(self, kind: int, data: bytes) -> None:
         try:
             self._proc.stdin.write(_FRAME_HEAD.pack(kind, len(data)))  # type: ignore[union-attr]
             self._proc.stdin.write(data)  # type: ignore[union-attr]
@@ -113,10 +137,14 @@ class WriterProcess:
             raise RecordingError(f"the recording writer stopped: {self._failure()}") from None
 
     def _failure(self) -> str:
-        self._proc.kill()
-        _, err = self._proc.communicate()
-        last = err.decode(errors="replace").strip().splitlines()
-        return last[-1] if last else f"exit code {self._proc.returncode}"
+        """Why the writer stopped: the last line it wrote on stderr (read once)."""
+        with self._failure_lock:  # the first frame's thread or the caller, whichever first
+            if self._failure_text is None:
+                self._proc.kill()
+                _, err = self._proc.communicate()
+                last = (err or b"").decode(errors="replace").strip().splitlines()
+                self._failure_text = last[-1] if last else f"exit code {self._proc.returncode}"
+        return self._failure_text
 
     def discard(self) -> None:
         """Stop the writer and remove its file (a run that did not start)."""
@@ -124,6 +152,8 @@ class WriterProcess:
             return
         self._closed = True
         self._proc.kill()
+        if self._opening is not None:  # its write fails now that the writer is gone
+            self._opening.join()
         self._proc.communicate()
         self._path.unlink(missing_ok=True)
         self._summary.unlink(missing_ok=True)

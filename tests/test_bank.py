@@ -122,8 +122,11 @@ def test_encode_batch_is_encode_of_each_message():
     for kind, n in itertools.product(("meas", "u", "zc", "cmd", "grid"), (5, 40)):
         fields = tuple(KINDS[kind].fields)  # a few messages, and a bulk of them
         senders = tuple(f"gen/G{i}" for i in range(n))
-        seqs = [int(x) for x in rng.choice([0, 5, 127, 128, 255, 256, 65535, 65536, 2**32], n)]
-        for tick in (0, 1, 300, 70000):
+        mixed = [int(x) for x in rng.choice([0, 5, 127, 128, 255, 256, 65535, 65536, 2**32], n)]
+        # numbers of several widths, and of one (every msgpack width: a BatchForm each)
+        for seqs, tick in itertools.product(
+                [mixed] + [[q] * n for q in (5, 127, 128, 255, 256, 65535, 65536, 2**32 - 1)],
+                (0, 1, 300, 70000, 2**32)):
             columns = tuple(rng.normal(size=n).tolist() for _ in fields)
             got = encode_batch(kind, senders, seqs, tick, tick * 0.02, 0.2, fields, columns)
             want = [encode(Message(kind, s, q, tick, tick * 0.02, 0.2,

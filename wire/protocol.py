@@ -395,17 +395,36 @@ _VALUE_CHECKS = {kind: _value_checks(spec.fields) for kind, spec in KINDS.items(
 def encode_batch(kind: str, senders: tuple[str, ...], seqs: list[int], tick: int, t: float,
                  ttl: float, fields: tuple[str, ...], columns) -> list[bytes]:
     """``encode`` of each message of a batch (wire.outputs.OutBatch: one kind and tick, a
-    sender, sequence number and row of ``columns`` each), byte for byte: each message's
-    ``BatchForm`` prefix and its row of ``batch_tails``. A batch without a form (values
-    ``encode`` orders otherwise, a negative number, sequence numbers of several widths)
-    takes ``encode`` itself for each."""
-    form = batch_form(kind, senders, fields, seqs, tick)
-    if form is None:
+    sender, sequence number and row of ``columns`` each), byte for byte: many messages as
+    each one's ``BatchForm`` prefix and its row of ``batch_tails``, a few (or sequence
+    numbers of several widths) packed one at a time from cached pieces; a kind whose values
+    ``encode`` orders otherwise, or a negative number, takes ``encode`` itself for each."""
+    if (tick < 0 or fields != _FIELD_ORDER.get(kind) or kind in _MEMBER_FIELD
+            or min(seqs, default=0) < 0):
         return [encode(Message(kind, s, q, tick, t, ttl, dict(zip(fields, row, strict=True))))
                 for s, q, *row in zip(senders, seqs, *columns, strict=True)]
+    form = batch_form(kind, senders, fields, seqs, tick) if len(seqs) >= BULK_FROM else None
+    if form is None:  # a few messages (or numbers of several widths): one at a time
+        val_head, names_cb = _value_heads(fields)
+        shared = b"".join([_TICK, _uint(int(tick)), _T, _FLOAT.pack(0xCB, float(t)), _TTL,
+                           _FLOAT.pack(0xCB, float(ttl)), val_head])
+        pack = _values_struct(names_cb).pack
+        return [b"".join((_envelope_head(kind, sender), _uint(seq), shared,
+                          pack(*[x for pair in zip(names_cb, map(float, row), strict=True)
+                                 for x in pair])))
+                for sender, seq, *row in zip(senders, seqs, *columns, strict=True)]
     block, width = batch_tails(form, seqs, tick, t, ttl, columns).tobytes(), form.width
     return [prefix + block[i * width:(i + 1) * width]
             for i, prefix in enumerate(form.prefixes)]
+
+
+BULK_FROM = 16  # messages of a batch from which its rows are packed by numpy at once
+
+
+@functools.lru_cache(maxsize=64)
+def _values_struct(names_cb: tuple[bytes, ...]) -> struct.Struct:
+    """Each value's name (and 0xcb) then its float64, packed in one call."""
+    return struct.Struct(">" + "".join(f"{len(n)}sd" for n in names_cb))
 
 
 class BatchForm(NamedTuple):
