@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import secrets
 import signal
 import struct
 import subprocess
@@ -48,13 +49,16 @@ class WriterProcess:
         # the fed summarizer comes back in a file of its own, in memory where the system has
         # a place for it (29 MB for 20 s of a 2000-bus run: through the pipe, read in 32 kB
         # pieces, it took a tenth of a second longer; on disk 60 ms longer)
-        fd, summary = tempfile.mkstemp(prefix="eagc-summary-", suffix=".pickle",
-                                       dir=_memory_dir())
-        os.close(fd)
+        # (made by the writer once the run is over, so that no file is left by a run whose
+        # caller was killed)
+        summary = str(Path(_memory_dir() or tempfile.gettempdir())
+                      / f"eagc-summary-{os.getpid()}-{secrets.token_hex(8)}.pickle")
         self._summary = Path(summary)
         # what is written, in call order: (key, payload, log ns, publish ns, seq) as sent,
-        # (key, a message's fields, log ns) of the caller's own, encoded by the writer, or
-        # (_BATCH_RECORD, an OutBatch, its seqs, log ns): messages of the caller's own
+        # (key, a message's fields, log ns) of the caller's own, encoded by the writer,
+        # (_BATCH_RECORD, its layout's number, an OutBatch without keys and senders, its
+        # seqs, log ns): messages of the caller's own, or (_LAYOUT_RECORD, number, keys,
+        # senders) before a layout's first batch
         self._pending: list[tuple] = []
         self._held = 0  # messages in _pending
         self._layouts: dict[tuple[tuple[str, ...], tuple[str, ...]], int] = {}  # batches' keys
@@ -274,9 +278,13 @@ def serve() -> None:
             else:
                 method, args = pickle.loads(data)
                 getattr(sink, method)(*args)
+    except BaseException:  # the caller went away (or this failed): nobody reads a summary
+        Path(summary).unlink(missing_ok=True)
+        raise
     finally:
         sink.close()  # whatever stopped us, the file is finished (a readable recording)
-    Path(summary).write_bytes(pickle.dumps(summarizer, protocol=pickle.HIGHEST_PROTOCOL))
+    with open(summary, "xb") as fh:  # a new file: nothing of anyone's written over
+        fh.write(pickle.dumps(summarizer, protocol=pickle.HIGHEST_PROTOCOL))
     stdout.write(_DONE)
     stdout.flush()
 

@@ -386,3 +386,42 @@ def test_a_run_that_cannot_start_leaves_no_file_and_no_writer(tmp_path):
     record_in_process(case, "eagc", tmp_path / "y.mcap", 1.0, summarizer=s)
     assert (tmp_path / "y.mcap").stat().st_size > 1000 and s.summary()["messages"]
     assert set(glob.glob(f"{where}/eagc-summary-*")) == before
+
+
+def test_a_caller_killed_mid_run_leaves_no_summary_file(tmp_path):
+    """The writer makes its summary's hand-over file only once the run is over: a caller
+    killed in the middle leaves no writer and nothing in the temporary place."""
+    import glob
+    import tempfile
+    import time
+    from pathlib import Path
+
+    from recordings.writer import _memory_dir
+
+    where = _memory_dir() or tempfile.gettempdir()
+    before = set(glob.glob(f"{where}/eagc-summary-*"))
+    script = (
+        "import os, sys\n"
+        "from recordings.writer import WriterProcess\n"
+        "from recordings.report import RunSummarizer\n"
+        "from topology import load_case\n"
+        "from tests.test_recording_writer import _messages\n"
+        "case = load_case('five_bus')\n"
+        f"w = WriterProcess({str(tmp_path / 'k.mcap')!r}, 'test', RunSummarizer(case, 'eagc', 1.0))\n"
+        "for key, msg, data in _messages(5000):\n"
+        "    w.write(key, data, 1, 0, msg.seq)\n"
+        "w._send(); w._proc.stdin.flush()\n"
+        "import time\n"
+        f"while not os.path.exists({str(tmp_path / 'k.mcap')!r}):\n"
+        "    time.sleep(0.01)\n"
+        "print(w._proc.pid, flush=True)\n"
+        "os._exit(1)\n")
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         cwd=str(Path(__file__).resolve().parent.parent))
+    writer = int(out.stdout.split()[0])
+    for _ in range(100):  # the writer finishes its file once its caller is gone
+        if not Path(f"/proc/{writer}").exists():
+            break
+        time.sleep(0.05)
+    assert not Path(f"/proc/{writer}").exists()
+    assert set(glob.glob(f"{where}/eagc-summary-*")) == before
