@@ -123,7 +123,7 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
     # where nothing else may see them as messages: no fault (nobody re-synchronises from
     # them), no observer
     area_names = [name for name in agents if name.startswith("area/")]
-    zc_to_areas = bank is not None and not faulty and observe is None
+    as_columns = bank is not None and not faulty and observe is None
     zc_taken: dict[str, tuple[int, set[str]]] = {}  # per area: tick and keys taken so
     bank_cmds: dict[int, list[OutBatch]] = {}  # the areas' batches of commands, per tick
     write, receivers_of = sink.write_message, receivers.get
@@ -158,14 +158,14 @@ def record_in_process(case: Case, control: str, path: Path, duration: float | No
         now = time.time_ns() if now is None else now
         seqs = batch_numbers.take(batch) if seqs is None else seqs
         sink.write_batch(batch, seqs, now)
-        if delivered and zc_to_areas and batch.kind == "zc":  # into the areas as columns
+        if delivered and as_columns and batch.kind == "zc":  # into the areas as columns
             f = batch.fields
             z_c, limited = batch.columns[f.index("z_c")], batch.columns[f.index("limited")]
             for name in area_names:
                 zc_taken[name] = (batch.tick, agents[name].take_zc_columns(
                     batch.keys, z_c, limited, batch.t, batch.ttl))
             return
-        if delivered and zc_to_areas and batch.kind == "cmd":  # for the bank, as columns
+        if delivered and as_columns and batch.kind == "cmd":  # for the bank, as columns
             bank_cmds.setdefault(batch.tick, []).append(batch)
             return
         if delivered or observe is not None:
