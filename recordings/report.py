@@ -15,7 +15,7 @@ import numpy as np
 from recordings.errors import RecordingError
 from recordings.mcapio import Recording, case_from_recording, iter_messages, open_recording
 from recordings.metrics import case_summary
-from recordings.trajectory import BOOK_EVERY, TrajectoryBuilder, trajectories
+from recordings.trajectory import HeldBatches, TrajectoryBuilder, trajectories
 from topology.case import Case
 from wire.faults import FaultPlan
 from wire.protocol import Message, decode_or_none, relative_key
@@ -98,7 +98,7 @@ def _accounting_of(messages) -> MessageAccounting:
     return acc
 
 
-class MessageAccounting:
+class MessageAccounting(HeldBatches):
     """The accounting of ``message_accounting``, one message at a time (the recorder feeds
     it as messages arrive; it keeps one sequence number per message).
 
@@ -116,10 +116,9 @@ class MessageAccounting:
         self._seqs: dict[str, array] = {}  # per channel, the sequence numbers recorded
         self.undecodable = 0
         self._rel: dict[str, str] = {}
-        # add_numbers' batches not yet booked, per set of keys: [channels, their numbers,
-        # the last batch's senders, each batch's sequence numbers]; and the keys they hold
-        self._pending: dict[tuple[str, ...], list] = {}
-        self._pending_keys: set[str] = set()
+        # add_numbers' batches not yet booked (HeldBatches): per set of keys, their channels
+        # and the channels' numbers
+        self._init_held()
 
     @property
     def seqs(self) -> dict[str, array]:
@@ -133,10 +132,6 @@ class MessageAccounting:
         self._book()
         return self._sender_of
 
-    def __getstate__(self) -> dict:
-        self._book()
-        return self.__dict__
-
     def add_numbers(self, keys: tuple[str, ...], senders: tuple[str, ...],
                     seqs: list[int]) -> None:
         """``add`` of data messages (not eos) known by key, sender and sequence number; a
@@ -144,30 +139,19 @@ class MessageAccounting:
         if len(keys) == 1:  # one message (a recorder's): no batch to look up
             self._add_number(keys[0], senders[0], seqs[0])
             return
-        pending = self._pending.get(keys)
-        if pending is None:
-            if not self._pending_keys.isdisjoint(keys):  # keep each channel in order
-                self._book()
-            rels, numbers = zip(*map(self._channel, keys), strict=True)
-            pending = self._pending[keys] = [rels, numbers, senders, []]
-            self._pending_keys.update(keys)
-        pending[2] = senders
-        pending[3].append(seqs)
-        if len(pending[3]) >= BOOK_EVERY:
-            self._book()
+        self._hold(keys, (senders, seqs),
+                   lambda: tuple(zip(*map(self._channel, keys), strict=True)))
 
-    def _book(self) -> None:
-        """The pending batches' numbers into each channel's, in order."""
-        for rels, numbers, senders, batches in self._pending.values():
-            self._sender_of.update(zip(rels, senders, strict=True))
-            block = np.array(batches, np.int64).T.copy()  # a row per channel
-            for channel, row in zip(numbers, block, strict=True):
-                channel.frombytes(row.tobytes())
-        self._pending, self._pending_keys = {}, set()
+    def _book_held(self, head, batches: list) -> None:
+        """Held batches' numbers into each channel's, in order; the last one's senders."""
+        rels, numbers = head
+        self._sender_of.update(zip(rels, batches[-1][0], strict=True))
+        block = np.array([seqs for _, seqs in batches], np.int64).T.copy()  # a row a channel
+        for channel, row in zip(numbers, block, strict=True):
+            channel.frombytes(row.tobytes())
 
     def _add_number(self, key: str, sender: str, seq: int) -> None:
-        if key in self._pending_keys:
-            self._book()
+        self._book_before(key)
         rel, numbers = self._channel(key)
         self._sender_of[rel] = sender
         numbers.append(seq)

@@ -34,12 +34,54 @@ _TAKE = {"meas": ("omega", "p_e", "p_m"), "zc": ("z_c",), "u": ("u",),
          "tie": ("tie_export", "freq"), "zr": ("z_r",), "us": ("z_s",)}
 
 
-# batches of one set of keys held before they are booked into the keys' rows (one Python
+# batches of one set of keys held before they are booked into the keys' arrays (one Python
 # float object each while held)
 BOOK_EVERY = 64
 
 
-class TrajectoryBuilder:
+class HeldBatches:
+    """Batches of many keys held as they come (references to their columns) and booked into
+    each key's arrays in bulk (``_book_held``): every BOOK_EVERY batches of one set of keys,
+    before a single message on a held key, before a set of keys that overlaps a held one,
+    and when read or pickled, so that every key's arrays keep the order its messages came
+    in. TrajectoryBuilder's values and MessageAccounting's sequence numbers."""
+
+    def _init_held(self) -> None:
+        self._held: dict[tuple[str, ...], tuple] = {}  # per set of keys: (head, batches)
+        self._held_keys: set[str] = set()
+
+    def _hold(self, keys: tuple[str, ...], batch, head, fits=None) -> None:
+        """Hold ``batch`` under ``keys``; ``head()`` makes what booking a new set of keys
+        needs, ``fits(head)`` says whether a held set's head serves this batch too."""
+        held = self._held.get(keys)
+        if held is None or (fits is not None and not fits(held[0])):
+            if not self._held_keys.isdisjoint(keys):  # keep each key's arrays in order
+                self._book()
+            held = self._held[keys] = (head(), [])
+            self._held_keys.update(keys)
+        held[1].append(batch)
+        if len(held[1]) >= BOOK_EVERY:
+            self._book()
+
+    def _book_before(self, key: str) -> None:
+        """Book what is held before a single message on ``key`` is added."""
+        if key in self._held_keys:
+            self._book()
+
+    def _book(self) -> None:
+        held, self._held, self._held_keys = self._held, {}, set()
+        for head, batches in held.values():
+            self._book_held(head, batches)
+
+    def _book_held(self, head, batches: list) -> None:
+        raise NotImplementedError
+
+    def __getstate__(self) -> dict:
+        self._book()
+        return self.__dict__
+
+
+class TrajectoryBuilder(HeldBatches):
     """The arrays of ``trajectories``, built one message at a time (the recorder feeds it
     as messages arrive); it keeps only the values the arrays need, per key: their ticks and
     values in flat typed arrays (8 bytes a value: an hour of five_bus holds 4 M of them),
@@ -56,17 +98,14 @@ class TrajectoryBuilder:
         self._grid = (array("q"), array("d"))
         # key -> (layer, id, kind, the value names taken, or None: not taken)
         self._parts: dict[str, tuple[str, str, str, tuple[str, ...] | None]] = {}
-        # add_columns' batches not yet booked into the rows, per set of keys: [each key's
-        # (position, row), the value columns taken, each batch's tick and columns]; and the
-        # keys they hold
-        self._pending: dict[tuple[str, ...], list] = {}
-        self._pending_keys: set[str] = set()
+        # add_columns' batches not yet booked into the rows (HeldBatches): per set of keys,
+        # each key's (position, row), the fields and which of them are taken
+        self._init_held()
 
     def add(self, key: str, msg: Message | None) -> None:
         if msg is None:
             return
-        if key in self._pending_keys:
-            self._book()
+        self._book_before(key)
         parts = self._parts.get(key)
         if parts is None:
             parts = self._parts[key] = self._parts_of(key)
@@ -92,27 +131,19 @@ class TrajectoryBuilder:
         take = _TAKE.get(kind)
         if take is None:  # a kind the arrays take nothing of
             return
-        pending = self._pending.get(keys)
-        if pending is None or pending[1] != fields:
-            if not self._pending_keys.isdisjoint(keys):  # keep each row in order
-                self._book()
-            pending = self._pending[keys] = [self._rows_of(keys), fields,
-                                             [fields.index(f) for f in take], [], []]
-            self._pending_keys.update(keys)
-        pending[3].append(tick)
-        pending[4].append([columns[i] for i in pending[2]])
-        if len(pending[3]) >= BOOK_EVERY:
-            self._book()
+        self._hold(keys, (tick, columns),
+                   lambda: (self._rows_of(keys), fields, [fields.index(f) for f in take]),
+                   fits=lambda head: head[1] == fields)
 
-    def _book(self) -> None:
-        """The pending batches' ticks and values into each key's row, in order."""
-        for targets, _, _, ticks, columns in self._pending.values():
-            tick_bytes = np.asarray(ticks, np.int64).tobytes()
-            values = np.array(columns, np.float64)  # (batch, value taken, key)
-            for i, (row_ticks, row_values) in targets:
-                row_ticks.frombytes(tick_bytes)
-                row_values.frombytes(values[:, :, i].tobytes())
-        self._pending, self._pending_keys = {}, set()
+    def _book_held(self, head, batches: list) -> None:
+        """Held batches' ticks and values into each key's row, in order."""
+        targets, _, taken = head
+        tick_bytes = np.asarray([tick for tick, _ in batches], np.int64).tobytes()
+        # (batch, value taken, key)
+        values = np.array([[columns[i] for i in taken] for _, columns in batches], np.float64)
+        for i, (row_ticks, row_values) in targets:
+            row_ticks.frombytes(tick_bytes)
+            row_values.frombytes(values[:, :, i].tobytes())
 
     def _rows_of(self, keys: tuple[str, ...]) -> list[tuple[int, tuple[array, array]]]:
         """(position, row) of each of ``keys`` whose values the arrays take."""
@@ -126,10 +157,6 @@ class TrajectoryBuilder:
                     row = self._rows[key] = (array("q"), array("d"))
                 out.append((i, row))
         return out
-
-    def __getstate__(self) -> dict:
-        self._book()
-        return self.__dict__
 
     def _parts_of(self, key: str) -> tuple[str, str, str, tuple[str, ...] | None]:
         chunks = key.split("/")

@@ -406,8 +406,7 @@ def encode_batch(kind: str, senders: tuple[str, ...], seqs: list[int], tick: int
     form = batch_form(kind, senders, fields, seqs, tick) if len(seqs) >= BULK_FROM else None
     if form is None:  # a few messages (or numbers of several widths): one at a time
         val_head, names_cb = _value_heads(fields)
-        shared = b"".join([_TICK, _uint(int(tick)), _T, _FLOAT.pack(0xCB, float(t)), _TTL,
-                           _FLOAT.pack(0xCB, float(ttl)), val_head])
+        shared = _tick_t_ttl(tick, t, ttl) + val_head
         pack = _values_struct(names_cb).pack
         return [b"".join((_envelope_head(kind, sender), _uint(seq), shared,
                           pack(*[x for pair in zip(names_cb, map(float, row), strict=True)
@@ -419,6 +418,12 @@ def encode_batch(kind: str, senders: tuple[str, ...], seqs: list[int], tick: int
 
 
 BULK_FROM = 16  # messages of a batch from which its rows are packed by numpy at once
+
+
+def _tick_t_ttl(tick: int, t: float, ttl: float) -> bytes:
+    """msgpack of "tick", "t" and "ttl" with their values: what a batch's messages share."""
+    return b"".join([_TICK, _uint(int(tick)), _T, _FLOAT.pack(0xCB, float(t)), _TTL,
+                     _FLOAT.pack(0xCB, float(ttl))])
 
 
 @functools.lru_cache(maxsize=64)
@@ -474,10 +479,9 @@ def _batch_form(kind: str, senders: tuple[str, ...], fields: tuple[str, ...], fo
                 tick_form: int) -> BatchForm:
     _, marker, seq_dtype = _UINT_FORMS[form]
     seq_width = np.dtype(seq_dtype).itemsize
-    # tick (its marker, value), t and ttl (0xcb, float64 each) at shared_at
-    tick_width = len(_UINT_FORMS[tick_form][1]) + np.dtype(_UINT_FORMS[tick_form][2]).itemsize
+    # tick, t and ttl at shared_at, as long as those of any tick of this width
+    shared = len(_tick_t_ttl(_UINT_FORMS[tick_form][0] - 1, 0.0, 0.0))
     val_head, names_cb = _value_heads(fields)
-    shared = len(_TICK) + tick_width + len(_T) + 9 + len(_TTL) + 9
     rest = bytearray(seq_width + shared) + val_head
     values_at = []
     for name in names_cb:
@@ -498,8 +502,7 @@ def batch_tails(form: BatchForm, seqs: list[int], tick: int, t: float, ttl: floa
     rows[:] = form.rest
     at = form.shared_at
     rows[:, :at] = np.asarray(seqs, form.seq_dtype).view(np.uint8).reshape(n, at)
-    shared = b"".join([_TICK, _uint(int(tick)), _T, _FLOAT.pack(0xCB, float(t)), _TTL,
-                       _FLOAT.pack(0xCB, float(ttl))])
+    shared = _tick_t_ttl(tick, t, ttl)
     rows[:, at:at + len(shared)] = np.frombuffer(shared, np.uint8)
     for start, column in zip(form.values_at, columns, strict=True):
         rows[:, start:start + 8] = np.asarray(column, ">f8").view(np.uint8).reshape(n, 8)
