@@ -327,6 +327,11 @@ def main() -> int:
         notes.append("phasor network skipped: this eagc simulate has no --network option "
                      "(the phasor network is not merged yet)")
         say(notes[-1])
+    if args.andes_python and not (os.path.isfile(args.andes_python)
+                                  and os.access(args.andes_python, os.X_OK)):
+        ap.error(f"--andes-python: {args.andes_python} is not an executable Python")
+    if args.pairs < 0:
+        ap.error(f"--pairs: {args.pairs} is not a number of pairs (0: the table instead)")
     if args.pairs and not args.andes_python:
         ap.error("--pairs needs ANDES (--andes-python or ANDES_PYTHON)")
     rows, paired = [], []
