@@ -28,7 +28,14 @@ from plant_sim.inverter import InverterModel
 from plant_sim.layout import Layout
 from plant_sim.loads import ZipLoads, impedance_power
 from plant_sim.powerflow import solve_power_flow
-from plant_sim.turbine import Governors, add_nonlinear, adjust_jacobian, build_governors, linear_rows
+from plant_sim.turbine import (
+    Governors,
+    add_nonlinear,
+    adjust_dense_jacobian,
+    adjust_jacobian,
+    build_governors,
+    linear_rows,
+)
 from topology.case import Case
 
 # smallest X/R of an RL load (x_L >= LOAD_MIN_Q_RATIO * r_L); loads with less reactive
@@ -139,6 +146,11 @@ class Plant:
         out = sp.csr_matrix((self.omega0 / self.bus_b[zl.bus], (zl.bus, np.arange(zl.n))),
                             shape=(self.lay.n_bus, zl.n))
         return out.toarray() if self.dense else out
+
+    @cached_property
+    def load_coupling_dense(self) -> np.ndarray:
+        """A_load_v as a dense array (the Jacobian of a small plant, ``dense_jacobian``)."""
+        return self.A_load_v.toarray()
 
     @cached_property
     def load_rows_coupling(self) -> np.ndarray | sp.csr_matrix:
@@ -476,6 +488,45 @@ def jacobian(p: Plant, x: np.ndarray, load_scale: np.ndarray,
              res_scale: np.ndarray, u: np.ndarray | None = None) -> sp.csr_matrix:
     """Analytic sparse Jacobian d(rhs)/dx at a single state x (n,), governor inputs u
     (zero if not given; they decide which governor limits hold)."""
+    rows, cols, vals = _nonlinear_entries(p, x, load_scale, res_scale)
+    J_nl = sp.coo_matrix((vals, (rows, cols)), shape=(p.n, p.n))
+    J = (p.A + sp.diags(_load_row_scale(p, load_scale)) @ p.A_load_v + J_nl).tocsr()
+    return adjust_jacobian(p.gov, p.lay, x, np.zeros(p.lay.n_gen) if u is None else u, J)
+
+
+def dense_jacobian(p: Plant, x: np.ndarray, load_scale: np.ndarray,
+                   res_scale: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
+    """``jacobian`` of a small plant (``p.dense``) as a dense array, entry for entry the
+    same numbers as ``jacobian(...).toarray()`` (tests/test_plant.py), without scipy.sparse's
+    per-call cost: a stepper's refresh of its dense factors at a limiter's kink."""
+    rows, cols, vals = _nonlinear_entries(p, x, load_scale, res_scale)
+    J = p.linear + _load_row_scale(p, load_scale)[:, None] * p.load_coupling_dense
+    J += summed_entries(rows, cols, vals, p.n)
+    return adjust_dense_jacobian(p.gov, p.lay, x, np.zeros(p.lay.n_gen) if u is None else u, J)
+
+
+def summed_entries(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, n: int
+                   ) -> np.ndarray:
+    """The (n, n) array of (row, col, value) entries, repeated entries summed (as a COO
+    matrix's conversion sums them)."""
+    out = np.zeros((n, n))
+    np.add.at(out, (rows, cols), vals)
+    return out
+
+
+def _load_row_scale(p: Plant, load_scale: np.ndarray) -> np.ndarray:
+    """Each state row's factor on A_load_v: the load factor on the load-current rows."""
+    ls = np.asarray(load_scale, float)
+    row_scale = np.zeros(p.n)
+    row_scale[p.lay.iload_d] = ls
+    row_scale[p.lay.iload_q] = ls
+    return row_scale
+
+
+def _nonlinear_entries(p: Plant, x: np.ndarray, load_scale: np.ndarray, res_scale: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rows, cols, values) of the Jacobian's state-dependent entries at x (n,): the
+    generators' EMF and P_e, the exciters, ZIP loads and renewables (repeats to be summed)."""
     lay = p.lay
     R = lay.rows
     rows, cols, vals = [], [], []
@@ -506,11 +557,4 @@ def jacobian(p: Plant, x: np.ndarray, load_scale: np.ndarray,
         cols += [fd, fq, fd, fq]
         vals += [(P / m2 - 2 * vfd * ird / m2) / ti, (Q / m2 - 2 * vfq * ird / m2) / ti,
                  (-Q / m2 - 2 * vfd * irq / m2) / ti, (P / m2 - 2 * vfq * irq / m2) / ti]
-    J_nl = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                         shape=(lay.n, lay.n))
-    ls = np.asarray(load_scale, float)
-    row_scale = np.zeros(lay.n)
-    row_scale[lay.iload_d] = ls
-    row_scale[lay.iload_q] = ls
-    J = (p.A + sp.diags(row_scale) @ p.A_load_v + J_nl).tocsr()
-    return adjust_jacobian(p.gov, lay, x, np.zeros(lay.n_gen) if u is None else u, J)
+    return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)

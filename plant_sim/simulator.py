@@ -13,7 +13,7 @@ import numpy as np
 
 from plant_sim.disturbances import Disturbances, build_disturbances
 from plant_sim.integrate import Bdf2Stepper, Corotation, RadauStepper
-from plant_sim.model import Plant, build_plant, jacobian, rhs, with_line_status
+from plant_sim.model import Plant, build_plant, dense_jacobian, jacobian, rhs, with_line_status
 from plant_sim.operating_limits import say_moved_limits
 from plant_sim.phasor import BranchEliminatedSolver, consistent_network, is_phasor, mass_diagonal
 from topology.case import Case
@@ -60,8 +60,10 @@ class PlantSimulator:
 
     def _jac(self, t: float, x: np.ndarray):
         tm = np.array([t + 1e-12])
-        return jacobian(self.plant, x, self.dist.load_scale(tm)[:, 0],
-                        self.dist.res_scale(tm)[:, 0], self._u)
+        # a small plant's factors are dense: so is its Jacobian (the same numbers)
+        jac = dense_jacobian if self.plant.dense else jacobian
+        return jac(self.plant, x, self.dist.load_scale(tm)[:, 0], self.dist.res_scale(tm)[:, 0],
+                   self._u)
 
     def ode_functions(self, u: np.ndarray):
         """``f(t, x)`` and ``jac(t, x)`` of the plant with inputs u held, for a general ODE solver

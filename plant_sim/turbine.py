@@ -313,6 +313,38 @@ def _held(d, x, x_max, x_min, up, down):
 def adjust_jacobian(gv: Governors, lay: Layout, x: np.ndarray, u: np.ndarray,
                     J: sp.csr_matrix) -> sp.csr_matrix:
     """J (A and the network terms) with the governor rows made exact at x (n,)."""
+    fix = _governor_rows(gv, lay, x, u)
+    if fix is None:
+        return J
+    rows, cols, vals, held_rows, pos_rows = fix
+    J = J + sp.coo_matrix((vals, (rows, cols)), shape=J.shape).tocsr()
+    if len(held_rows):  # held rows: replaced by the bound's derivative
+        keep = np.ones(J.shape[0])
+        keep[held_rows] = 0.0
+        J = (sp.diags(keep) @ J + sp.coo_matrix(
+            (np.full(len(pos_rows), -LIMIT_APPROACH_RATE), (pos_rows, pos_rows)),
+            shape=J.shape)).tocsr()
+    return J
+
+
+def adjust_dense_jacobian(gv: Governors, lay: Layout, x: np.ndarray, u: np.ndarray,
+                          J: np.ndarray) -> np.ndarray:
+    """``adjust_jacobian`` of a dense J, in place: the same numbers."""
+    fix = _governor_rows(gv, lay, x, u)
+    if fix is None:
+        return J
+    rows, cols, vals, held_rows, pos_rows = fix
+    np.add.at(J, (rows, cols), vals)
+    if len(held_rows):
+        J[held_rows] = 0.0
+        np.add.at(J, (pos_rows, pos_rows), -LIMIT_APPROACH_RATE)
+    return J
+
+
+def _governor_rows(gv: Governors, lay: Layout, x: np.ndarray, u: np.ndarray):
+    """What the governor rows of the Jacobian need at x (n,) beyond A: None (nothing), or
+    the entries to add (rows, cols, values, repeats summed), the rows a limit holds (their
+    entries replaced) and of those the ones held at a position (-K on the diagonal)."""
     K = LIMIT_APPROACH_RATE
     n_gen = len(gv.r)
     gi = np.arange(n_gen)
@@ -322,7 +354,7 @@ def adjust_jacobian(gv: Governors, lay: Layout, x: np.ndarray, u: np.ndarray,
     va, vpos = _clip_branch(f_a, a, gv.a_max, gv.a_min, gv.a_up, gv.a_down)
     ps, ppos = _clip_branch(f_p, pm, gv.pm_max, gv.pm_min, gv.pm_up, gv.pm_down)
     if not (len(gv.nonlinear) or va.any() or ps.any() or np.any(gv.turbine == HYDRO)):
-        return J
+        return None
     rows, cols, vals = [], [], []
     # speed entries of the rows whose speed input is not in A
     nl = gv.nonlinear
@@ -346,14 +378,6 @@ def adjust_jacobian(gv: Governors, lay: Layout, x: np.ndarray, u: np.ndarray,
     rows.append(pm_r[hy[held]])
     cols.append(a_r[hy[held]])
     vals.append(c2[held] * -K)
-    J = J + sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                          shape=J.shape).tocsr()
-    # held rows: replace by the bound's derivative
     held_rows = np.concatenate([a_r[va != 0], pm_r[ps != 0]])
-    if len(held_rows):
-        keep = np.ones(J.shape[0])
-        keep[held_rows] = 0.0
-        pos_rows = np.concatenate([a_r[(va != 0) & vpos], pm_r[(ps != 0) & ppos]])
-        J = (sp.diags(keep) @ J + sp.coo_matrix(
-            (np.full(len(pos_rows), -K), (pos_rows, pos_rows)), shape=J.shape)).tocsr()
-    return J
+    pos_rows = np.concatenate([a_r[(va != 0) & vpos], pm_r[(ps != 0) & ppos]])
+    return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals), held_rows, pos_rows

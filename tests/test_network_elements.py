@@ -13,7 +13,7 @@ from eagc.modes import closed_loop_matrix
 from eagc.simulate import simulate
 from plant_sim.exciter import emf_magnitude
 from plant_sim.measure import area_measurements, load_powers, res_powers
-from plant_sim.model import build_plant, jacobian, rhs
+from plant_sim.model import build_plant, dense_jacobian, jacobian, rhs
 from plant_sim.simulator import PlantSimulator
 from recordings.metrics import case_summary, final_value
 from topology import load_case
@@ -111,6 +111,7 @@ def test_jacobian_exact_with_every_element():
     rs = np.array([1.4])  # RES command above its current limit: the limit acts
     u = np.zeros(case.gens.n)
     J = jacobian(p, x, ls, rs).toarray()
+    assert np.array_equal(dense_jacobian(p, x, ls, rs), J)  # the same numbers, dense
     fd = np.empty_like(J)
     for k in range(p.n):
         h = 1e-7 * max(1.0, abs(x[k]))

@@ -8,7 +8,7 @@ from scipy.integrate import solve_ivp
 
 from plant_sim.energy import energy_balance
 from plant_sim.measure import load_powers
-from plant_sim.model import build_plant, jacobian, rhs
+from plant_sim.model import build_plant, dense_jacobian, jacobian, rhs
 from plant_sim.powerflow import admittance_matrix, solve_power_flow
 from plant_sim.simulator import PlantSimulator
 from topology import load_case
@@ -58,6 +58,22 @@ def test_analytic_jacobian_matches_finite_differences(case):
     E = np.eye(p.n) * eps
     Jn = (rhs(p, x[:, None] + E, u, s, m) - rhs(p, x[:, None] - E, u, s, m)) / (2 * eps)
     assert np.max(np.abs(J - Jn)) < 1e-5 * max(1.0, np.max(np.abs(J)))
+
+
+def test_dense_jacobian_is_the_sparse_one_entry_for_entry(case):
+    """The dense Jacobian a small plant's stepper uses holds the same numbers as the
+    sparse one, bit for bit, at the states of a run whose units ramp at their limits
+    (E-AGC's inputs pushed well past them) and with every governor input reversed."""
+    sim = PlantSimulator(case)
+    p = sim.plant
+    assert p.dense
+    ls, rs = 1.1 * np.ones(case.loads.n), 0.9 * np.ones(case.res.n)
+    u = np.linspace(-0.2, 0.2, case.gens.n)
+    for _ in range(40):
+        sim.advance(u, 0.02)
+        for uk in (u, -u, np.zeros(case.gens.n)):
+            J = jacobian(p, sim.x, ls, rs, uk).toarray()
+            assert np.array_equal(dense_jacobian(p, sim.x, ls, rs, uk), J)
 
 
 def test_undisturbed_run_does_not_drift(case):
@@ -151,7 +167,8 @@ def test_radau_eigenbasis_solve_equals_the_full_stage_system(dense):
 
     sim = PlantSimulator(load_case("five_bus"))
     n, h = sim.plant.n, 0.02
-    J = sim._jac(0.0, sim.x).toarray()
+    J = sim._jac(0.0, sim.x)  # dense for this small plant (dense_jacobian)
+    assert isinstance(J, np.ndarray)
     stepper = RadauStepper(sim._rhs, sim._jac, n, dense=dense)
     stepper._factor(0.0, sim.x, h)
     rng = np.random.default_rng(3)

@@ -11,7 +11,7 @@ from scipy.signal import lsim
 from eagc.modes import modes
 from eagc.outputs import summary_of
 from eagc.simulate import simulate
-from plant_sim.model import build_plant, jacobian, rhs
+from plant_sim.model import build_plant, dense_jacobian, jacobian, rhs
 from plant_sim.simulator import PlantSimulator
 from plant_sim.turbine import LIMIT_APPROACH_RATE, limit_status
 from topology import load_case
@@ -70,6 +70,7 @@ def test_jacobian_exact_for_new_turbines_deadbands_and_held_limits():
     u = np.array([1e-3, -2e-3, 5e-4, 0.0])
     J = jacobian(p, x, s, m, u).toarray()
     assert np.max(np.abs(J - _fd_jacobian(p, x, u, s, m))) < 1e-5 * np.max(np.abs(J))
+    assert np.array_equal(dense_jacobian(p, x, s, m, u), J)  # the same numbers, dense
 
     # held: G1's valve near its opening bound (position branch), G2's P_m pushed up by the
     # rate limit (GRC), G4's P_m near P_min pushed down (position branch)
@@ -85,6 +86,7 @@ def test_jacobian_exact_for_new_turbines_deadbands_and_held_limits():
     J2 = jacobian(p, x2, s, m, u2).toarray()
     assert J2[lay.valve.start, lay.valve.start] == -LIMIT_APPROACH_RATE
     assert np.max(np.abs(J2 - _fd_jacobian(p, x2, u2, s, m))) < 1e-5 * np.max(np.abs(J2))
+    assert np.array_equal(dense_jacobian(p, x2, s, m, u2), J2)
 
 
 @pytest.mark.parametrize("unit", [STEAM, HYDRO, ENGINE], ids=lambda u: u["unit_class"])
