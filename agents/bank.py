@@ -23,19 +23,26 @@ ZC_FIELDS = tuple(KINDS["zc"].fields)
 
 
 class GeneratorBank:
-    """The generator agents of every unit of ``case`` (one row per unit, in case order)."""
+    """The generator agents of every unit of ``case`` (one row per unit, in case order), or
+    of the units ``gens`` (their ids, in that order: the agents an agent host carries)."""
 
     def __init__(self, case: Case, component: ComponentParams, periods: Periods, control: str,
-                 keys: Keys):
-        gens = [str(g) for g in case.gens.ids]
-        n = len(gens)
-        if np.shape(component.p_ref) != (n,):
-            raise ValueError(f"a bank needs every unit's constants ({n}), "
+                 keys: Keys, gens: list[str] | None = None):
+        ids = [str(g) for g in case.gens.ids]
+        if np.shape(component.p_ref) != (len(ids),):
+            raise ValueError(f"a bank needs every unit's constants ({len(ids)}), "
                              f"not {np.shape(component.p_ref)}")
+        rows = [ids.index(g) for g in gens] if gens is not None else list(range(len(ids)))
+        gens = [ids[i] for i in rows]
+        n = len(gens)
+        if gens != ids:
+            component = component.of_units(rows)
         self.prm, self.per, self.control = component, periods, control
         self.local = CONTROL_MODES[control].local  # runs the component law (eq. 10)
         self.names = tuple(f"gen/{g}" for g in gens)  # each unit's agent (its sender name)
-        areas = [str(case.areas.ids[a]) for a in case.gens.area]
+        areas = [str(case.areas.ids[case.gens.area[i]]) for i in rows]
+        self.gens, self.areas = gens, areas
+        self.meas_keys = tuple(keys.meas(g) for g in gens)
         self.cmd_keys = tuple(keys.cmd(a, g) for a, g in zip(areas, gens, strict=True))
         self.u_keys = tuple(keys.u(g) for g in gens)
         self.zc_keys = tuple(keys.zc(g) for g in gens)

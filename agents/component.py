@@ -40,6 +40,16 @@ class ComponentParams:
     ramp_down: PerGen = math.inf  # (a positive rate), pu/s
     anti_windup: bool = True  # z_c holds while its unit's command is cut (see component_step)
 
+    def of_units(self, rows) -> ComponentParams:
+        """The constants of the units ``rows`` (indices), as arrays (a bank of some units)."""
+        def some(x: PerGen) -> PerGen:
+            return np.broadcast_to(x, np.shape(self.p_ref))[rows].copy() if np.ndim(x) else x
+
+        return ComponentParams(some(self.p_ref), some(self.K_t), some(self.r), self.period,
+                               self.washout, self.gain, self.u_max, some(self.v_min),
+                               some(self.v_max), some(self.ramp_up), some(self.ramp_down),
+                               self.anti_windup)
+
     def of_unit(self, i: int) -> ComponentParams:
         """Unit i's constants as floats (a generator agent runs the law on its own unit)."""
         def own(x: PerGen) -> float:

@@ -10,7 +10,9 @@ pickled with the run's fault plan and impairment rules (``HostWork``). Each agen
 in a thread of its own (in lock-step it computes in the Zenoh callbacks anyway). A
 scheduled fault of a hosted agent ends that agent alone (token undeclared, no end of
 stream); the host starts it again at its restart tick. Killing the host is the fault of
-every agent on it.
+every agent on it. In lock-step the host's generator agents without a fault run as one
+bank, the same law over arrays (agents.host_bank): each keeps its node, mailbox and
+numbering, and the recording is the same.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import threading
 import time
 from dataclasses import dataclass
 
+from agents.host_bank import HostedBank, bankable, serve_bank
 from wire.faults import FaultPlan
 from wire.process import (
     AgentKilledError,
@@ -49,10 +52,11 @@ class HostWork:
     """Everything a host needs to run its agents (plain values: picklable for a pipe)."""
 
     host: str  # 'host/NAME'
-    agents: tuple[HostedAgent, ...]
+    agents: tuple[HostedAgent, ...]  # each run by a shell of its own
     plan: FaultPlan
     rules: tuple  # impairment rules in force (scenario's, then the command line's)
     seed: int
+    bank: HostedBank | None = None  # generator agents run as one bank (agents.host_bank)
 
 
 def build_host_work(conf: RunConfig, case, hosts: dict[str, list[str]]) -> dict[str, HostWork]:
@@ -60,6 +64,7 @@ def build_host_work(conf: RunConfig, case, hosts: dict[str, list[str]]) -> dict[
     (with ``control=conf.control``) and the operating point in ``conf``."""
     import numpy as np
 
+    from agents.bank import GeneratorBank
     from agents.logic import AreaLogic, GenLogic
     from agents.params import build_agent_params
     from coordinator.logic import CoordinatorLogic
@@ -90,9 +95,16 @@ def build_host_work(conf: RunConfig, case, hosts: dict[str, list[str]]) -> dict[
                            case.areas.R_system)
         return CoordinatorLogic(case, sp, per, conf.control, keys)
 
-    return {host: HostWork(host, tuple(HostedAgent(n, pickle.dumps(logic_of(n)), n_ticks)
-                                       for n in names), plan, tuple(rules), seed)
-            for host, names in hosts.items()}
+    def work_of(host: str, names: list[str]) -> HostWork:
+        banked = bankable(conf, plan, rules, names)
+        bank = None if not banked else HostedBank(tuple(banked), pickle.dumps(GeneratorBank(
+            case, prm.component, per, conf.control, keys,
+            [n.partition("/")[2] for n in banked])), n_ticks)
+        return HostWork(host, tuple(HostedAgent(n, pickle.dumps(logic_of(n)), n_ticks)
+                                    for n in names if n not in banked),
+                        plan, tuple(rules), seed, bank)
+
+    return {host: work_of(host, names) for host, names in hosts.items()}
 
 
 def _realtime_of(name: str):
@@ -166,6 +178,25 @@ class _Agent(threading.Thread):
             time.sleep(0.02)
 
 
+class _Bank(threading.Thread):
+    """The host's bank of generator agents (agents.host_bank), until done."""
+
+    def __init__(self, conf: RunConfig, bank: HostedBank, hosting: Hosting,
+                 failed: threading.Event):
+        super().__init__(name="bank", daemon=True)
+        self.conf, self.bank, self.hosting, self.failed = conf, bank, hosting, failed
+        self.agent = bank  # named by its agents when it fails
+        self.error: BaseException | None = None
+
+    def run(self) -> None:
+        try:
+            serve_bank(self.conf, pickle.loads(self.bank.logic), self.bank.n_ticks,
+                       self.hosting)
+        except BaseException as exc:  # the host reports it and ends
+            self.error = exc
+            self.failed.set()
+
+
 def main(conf: RunConfig, work: HostWork) -> int:
     """Run every agent of ``work`` until all are done; the first one that fails ends the
     host (its line on stderr names the agent), exit code 1."""
@@ -179,6 +210,8 @@ def main(conf: RunConfig, work: HostWork) -> int:
         recorded = watch_recording(probe) if conf.recorded else None
         failed = threading.Event()
         agents = [_Agent(conf, a, hosting, failed, probe) for a in work.agents]
+        if work.bank is not None:
+            agents.append(_Bank(conf, work.bank, hosting, failed))
         freeze_heap()
         for t in agents:
             t.start()

@@ -139,7 +139,8 @@ class _PlantTicks(LockstepTicks):
             k = self.k
             if not self.published:
                 box.now = k * logic.tick
-                out.send_all(logic.local(k), self.bundle_of)
+                # the agents' inputs: every meas as one batch (packed from its columns), ties
+                out.send_all([logic.generator_batch(k), *logic.area_local(k)], self.bundle_of)
                 self.monitor(k)  # while the agents work on tick k
                 self.published = True
             need = self.plan.live_needs(logic.needs(k))

@@ -238,3 +238,49 @@ def test_batched_keeps_order_and_groups_only_runs_of_one_form():
     assert [o.key for o in flat] == [o.key for o in outs]
     assert flat == outs
     assert batched("area/1", outs, 100) == outs
+
+
+def test_a_bank_of_some_units_steps_as_their_agents_do():
+    """A host's bank of two of five_bus's units (agents.host_bank), limited in ramp and
+    range, against a GenLogic for each: the same u and z_c, bit for bit, tick after tick,
+    with their area's commands fresh, then stale (none sent after tick 40)."""
+    from agents.bank import GeneratorBank
+    from agents.logic import GenLogic
+    from agents.params import component_params, periods_of
+    from plant_sim.measure import operating_point
+    from plant_sim.model import build_plant
+
+    case = load_case("five_bus")
+    keys, per = Keys("r1"), periods_of(case)
+    comp = component_params(case, operating_point(*build_plant(case))[0])
+    comp = comp.of_units(list(range(case.gens.n)))  # every unit's own arrays
+    ids = ["G5", "G2"]  # out of case order
+    rows = [[str(g) for g in case.gens.ids].index(g) for g in ids]
+    # tight ranges and ramps, so the limits act
+    comp = type(comp)(**{**comp.__dict__, "v_max": np.full(case.gens.n, 0.02),
+                         "ramp_up": np.full(case.gens.n, 0.05)})
+    bank = GeneratorBank(case, comp, per, "eagc", keys, ids)
+    agents = [GenLogic(case, comp, per, "eagc", keys, g) for g in ids]
+    assert bank.names == ("gen/G5", "gen/G2")
+    assert np.array_equal(bank.prm.p_ref, comp.p_ref[rows])
+    rng = np.random.default_rng(5)
+    limited = np.zeros(2, bool)
+    for k in range(120):
+        p_e = comp.p_ref[rows] + 0.01 * rng.standard_normal(2)
+        due = per.command_due(k, "eagc")
+        cmds = [Message("cmd", f"area/{bank.areas[i]}", k, due, due * per.tick,
+                        per.ttl(per.area), {"v_up": float(0.03 * rng.standard_normal())})
+                if due is not None and k < 40 else None for i in range(2)]
+        bank.take_commands(cmds)
+        want = []
+        for i, agent in enumerate(agents):
+            msgs = {agent.meas_key: Message("meas", "plant", k, k, k * per.tick, per.ttl(1),
+                                            {"p_e": float(p_e[i]), "omega": 1.0, "p_m": 0.0,
+                                             "valve": 0.0})}
+            if cmds[i] is not None:
+                msgs[agent.cmd_key] = cmds[i]
+            want += agent.step(k, msgs)
+        got = [o for batch in bank.step(k, p_e) for o in batch.outs()]
+        assert sorted(got) == sorted(want), k
+        limited |= bank.state.limited != 0
+    assert limited.all()  # both units were cut by their limits at some tick

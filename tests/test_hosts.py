@@ -141,6 +141,33 @@ def test_hosted_agents_with_faults_record_what_one_process_per_agent_records(tmp
     assert _senders(out / "run.mcap") == _senders(ref)
 
 
+def test_a_host_banks_its_generator_agents_only_where_none_differs(tmp_path):
+    """In lock-step a host runs its generator agents as one bank (agents.host_bank), except
+    one with a fault of its own; none in real time or with an impairment rule. The other
+    agents keep a shell each."""
+    from dataclasses import replace
+
+    from agents.host import build_host_work
+    from wire.process import run_case
+    from wire.runconf import RunConfig
+
+    hosts = {"host/a": ["gen/G1", "gen/G2", "area/1"],
+             "host/b": ["gen/G4", "gen/G5", "area/2", "coordinator"]}
+
+    def work(**change):
+        conf = replace(RunConfig("five_bus", "eagc", "r1", "tcp/127.0.0.1:1"), **change)
+        w = build_host_work(conf, run_case(conf), hosts)
+        return {h: (w[h].bank.names if w[h].bank else (), tuple(a.name for a in w[h].agents))
+                for h in hosts}
+
+    assert work() == {"host/a": (("gen/G1", "gen/G2"), ("area/1",)),
+                      "host/b": (("gen/G4", "gen/G5"), ("area/2", "coordinator"))}
+    faulted = scenario(tmp_path, [{"process": "gen/G1", "kill_at": 6.0, "restart_at": 12.0}])
+    assert work(scenario=faulted)["host/a"] == (("gen/G2",), ("gen/G1", "area/1"))
+    for change in ({"clock": "realtime"}, {"impairments": ({"keys": ["u"], "loss": 0.1},)}):
+        assert all(bank == () for bank, _ in work(**change).values()), change
+
+
 def test_killing_a_host_is_the_loss_of_every_agent_on_it(tmp_path):
     proc = subprocess.Popen([*EAGC, "run", "five_bus", "--clock", "realtime", "--duration",
                              "60", "--hosts", "per-area", "--out", str(tmp_path)],

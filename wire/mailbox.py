@@ -44,7 +44,8 @@ class Mailbox:
     callback, instead of waking its main thread."""
 
     def __init__(self, q: queue.Queue | None = None, timeout_s: float = 30.0,
-                 auth_key: str | None = None, nonce: bytes | None = None):
+                 auth_key: str | None = None, nonce: bytes | None = None,
+                 lock: threading.Condition | None = None):
         self.q = q  # optional: samples queued elsewhere, filed on drain/pump (tests)
         self.auth_key = auth_key  # with a key, unsigned and forged payloads are rejected
         self.nonce = nonce  # with one, a sample whose attachment does not start with it is
@@ -67,7 +68,8 @@ class Mailbox:
         self.fates: list[tuple[str, Message, Fate]] = []
         self.arrivals: list[tuple[str, int, int]] | None = None  # (key, tick, receive ns)
         self.by_tick = True  # file by (key, tick) too; a process reading only ``latest`` needs not
-        self.lock = threading.Condition(threading.RLock())
+        # one lock may serve several mailboxes (agents.host_bank: one law for many agents)
+        self.lock = lock if lock is not None else threading.Condition(threading.RLock())
         self._want: list[tuple[str, int]] | None = None  # what take_all waits for
         self.on_filed: Callable[[], None] | None = None
 

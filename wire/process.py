@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gc
+import itertools
 import os
 import queue
 import resource
@@ -11,7 +12,7 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,10 +21,10 @@ from wire.bundle import unpack as unpack_bundle
 from wire.faults import NO_FAULTS, FaultPlan
 from wire.impair import ImpairedInbox, fate_record, inbox_for, receive
 from wire.mailbox import Mailbox, WaitTimeoutError
-from wire.outputs import Numberer, Out
+from wire.outputs import Numberer, Out, OutBatch
 from wire.profiling import dump as dump_profile
 from wire.profiling import profiled
-from wire.protocol import Keys, decode_or_none, encode
+from wire.protocol import Keys, decode_or_none, encode, encode_batch
 from wire.runconf import RunConfig, impairment_setup
 from wire.supervision import die_with_supervisor, supervised
 from wire.transport import (
@@ -192,11 +193,20 @@ class Outbox:
         """Publish one message; returns its payload."""
         return self.node.put(out.key, self.numbers.message(out))
 
-    def send_all(self, outs: list[Out], bundle_of: dict[str, str]) -> None:
+    def send_all(self, outs: list[Out | OutBatch], bundle_of: dict[str, str]) -> None:
         """Publish messages, those on a key of ``bundle_of`` in one bundle per bundle key
-        (wire.bundle), numbered as if each were sent alone."""
+        (wire.bundle), numbered as if each were sent alone; a batch (wire.outputs.OutBatch)
+        is packed from its columns (wire.protocol.encode_batch), the same bytes."""
         bundles: dict[str, list[tuple[str, bytes]]] = {}
         for o in outs:
+            if isinstance(o, OutBatch):
+                for key, data in zip(o.keys, numbered_payloads(o, itertools.repeat(self.numbers)),
+                                     strict=True):
+                    if (b := bundle_of.get(key)) is None:
+                        self.node.put_bytes(key, data)
+                    else:
+                        bundles.setdefault(b, []).append((key, data))
+                continue
             b = bundle_of.get(o.key)
             if b is None:
                 self.send(o)
@@ -218,6 +228,14 @@ class Outbox:
         self.node.put(key, self.numbers.end_of_stream(key, rejected))
         if done is not None:
             await_recording(done, conf)
+
+
+def numbered_payloads(batch: OutBatch, numbers: Iterable[Numberer]) -> list[bytes]:
+    """The payloads of a batch's messages, each numbered by its sender's Numberer (one a
+    message, in order), packed from the batch's columns: the bytes ``encode`` makes."""
+    seqs = [num.take(key) for num, key in zip(numbers, batch.keys, strict=False)]
+    return encode_batch(batch.kind, batch.senders, seqs, batch.tick, batch.t, batch.ttl,
+                        batch.fields, batch.columns)
 
 
 def watch_recording(node: Node) -> queue.Queue:
@@ -247,10 +265,12 @@ def await_recording(watch: queue.Queue, conf: RunConfig) -> None:
 class CallbackDriver:
     """Runs ``_advance`` under the mailbox lock after every delivery (in the Zenoh callback
     that delivered it) until it reports the end; the main thread only waits and raises
-    what went wrong in a callback."""
+    what went wrong in a callback. ``others``: more mailboxes under the same lock that
+    drive it too (agents.host_bank)."""
 
-    def __init__(self, box: Mailbox):
+    def __init__(self, box: Mailbox, others: tuple[Mailbox, ...] = ()):
         self.box = box
+        self.boxes = (box, *others)
         self.done = threading.Event()
         self.error: BaseException | None = None
 
@@ -271,10 +291,14 @@ class CallbackDriver:
             self.error = exc
             self.done.set()
 
+    def _on_filed(self, advance) -> None:
+        for b in self.boxes:
+            b.on_filed = advance
+
     def run(self) -> None:
         box = self.box
         with box.lock:
-            box.on_filed = self.advance
+            self._on_filed(self.advance)
             self.advance()
         try:
             while not self.done.wait(0.25):
@@ -286,7 +310,7 @@ class CallbackDriver:
             # whose messages the recorder, stopped after it, never got)
             self.done.set()
             with box.lock:
-                box.on_filed = None
+                self._on_filed(None)
         if self.error is not None:
             raise self.error
 
@@ -296,17 +320,20 @@ class LockstepTicks(CallbackDriver):
     (key, tick) messages it waits for and ``progress`` when it last advanced; waiting longer
     than the mailbox's ``timeout_s`` is an error naming the first message still missing."""
 
-    def __init__(self, box: Mailbox, k: int, progress: float):
-        super().__init__(box)
+    def __init__(self, box: Mailbox, k: int, progress: float, others: tuple[Mailbox, ...] = ()):
+        super().__init__(box, others)
         self.k = k
         self.missing: list[tuple[str, int]] = []
         self.progress = progress
+
+    def _has(self, key: str, tick: int) -> bool:
+        return self.box.has(key, tick)
 
     def _watchdog(self) -> None:
         box = self.box
         if time.monotonic() - self.progress > box.timeout_s:
             with box.lock:
-                gone = [w for w in self.missing if not box.has(*w)]
+                gone = [w for w in self.missing if not self._has(*w)]
             key, tick = gone[0] if gone else ("?", self.k)
             raise WaitTimeoutError(f"no message on {key} for tick {tick} within "
                                    f"{box.timeout_s:g} s")
@@ -442,10 +469,11 @@ class BundleFiler:
             self.box.put_many(mine)
 
 
-def subscribe_inputs(node: Node, keys: list[str], timeout_s: float) -> Mailbox:
+def subscribe_inputs(node: Node, keys: list[str], timeout_s: float,
+                     lock: threading.Condition | None = None) -> Mailbox:
     """A process's mailbox, filled straight from the subscriber callbacks of all its inputs
-    (authenticating if the run is)."""
-    box = Mailbox(None, timeout_s, node.auth_key, node.nonce)
+    (authenticating if the run is); ``lock``: one it shares with other mailboxes."""
+    box = Mailbox(None, timeout_s, node.auth_key, node.nonce, lock)
     for key in keys:
         node.subscribe(key, box)  # type: ignore[arg-type]
     return box
