@@ -31,7 +31,6 @@ from plant_sim.powerflow import solve_power_flow
 from plant_sim.turbine import (
     Governors,
     add_nonlinear,
-    adjust_dense_jacobian,
     adjust_jacobian,
     build_governors,
     linear_rows,
@@ -502,7 +501,7 @@ def dense_jacobian(p: Plant, x: np.ndarray, load_scale: np.ndarray,
     rows, cols, vals = _nonlinear_entries(p, x, load_scale, res_scale)
     J = p.linear + _load_row_scale(p, load_scale)[:, None] * p.load_coupling_dense
     J += summed_entries(rows, cols, vals, p.n)
-    return adjust_dense_jacobian(p.gov, p.lay, x, np.zeros(p.lay.n_gen) if u is None else u, J)
+    return adjust_jacobian(p.gov, p.lay, x, np.zeros(p.lay.n_gen) if u is None else u, J)
 
 
 def summed_entries(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, n: int

@@ -311,33 +311,26 @@ def _held(d, x, x_max, x_min, up, down):
 
 
 def adjust_jacobian(gv: Governors, lay: Layout, x: np.ndarray, u: np.ndarray,
-                    J: sp.csr_matrix) -> sp.csr_matrix:
-    """J (A and the network terms) with the governor rows made exact at x (n,)."""
+                    J: sp.csr_matrix | np.ndarray) -> sp.csr_matrix | np.ndarray:
+    """J (A and the network terms) with the governor rows made exact at x (n,); a dense J
+    (``model.dense_jacobian``) is changed in place, to the same numbers."""
     fix = _governor_rows(gv, lay, x, u)
     if fix is None:
         return J
     rows, cols, vals, held_rows, pos_rows = fix
+    K = LIMIT_APPROACH_RATE
+    if isinstance(J, np.ndarray):
+        np.add.at(J, (rows, cols), vals)
+        if len(held_rows):  # held rows: replaced by the bound's derivative
+            J[held_rows] = 0.0
+            np.add.at(J, (pos_rows, pos_rows), -K)
+        return J
     J = J + sp.coo_matrix((vals, (rows, cols)), shape=J.shape).tocsr()
-    if len(held_rows):  # held rows: replaced by the bound's derivative
+    if len(held_rows):
         keep = np.ones(J.shape[0])
         keep[held_rows] = 0.0
         J = (sp.diags(keep) @ J + sp.coo_matrix(
-            (np.full(len(pos_rows), -LIMIT_APPROACH_RATE), (pos_rows, pos_rows)),
-            shape=J.shape)).tocsr()
-    return J
-
-
-def adjust_dense_jacobian(gv: Governors, lay: Layout, x: np.ndarray, u: np.ndarray,
-                          J: np.ndarray) -> np.ndarray:
-    """``adjust_jacobian`` of a dense J, in place: the same numbers."""
-    fix = _governor_rows(gv, lay, x, u)
-    if fix is None:
-        return J
-    rows, cols, vals, held_rows, pos_rows = fix
-    np.add.at(J, (rows, cols), vals)
-    if len(held_rows):
-        J[held_rows] = 0.0
-        np.add.at(J, (pos_rows, pos_rows), -LIMIT_APPROACH_RATE)
+            (np.full(len(pos_rows), -K), (pos_rows, pos_rows)), shape=J.shape)).tocsr()
     return J
 
 
