@@ -51,8 +51,10 @@ class HostedBank:
 
     @property
     def name(self) -> str:
-        """How the host names the bank when it fails: its agents."""
-        return ", ".join(self.names)
+        """How the host names the bank when it fails: its agents (the first and the last
+        of many)."""
+        n = self.names
+        return ", ".join(n) if len(n) <= 4 else f"{n[0]} ... {n[-1]} ({len(n)} generator agents)"
 
 
 def bankable(conf: RunConfig, plan: FaultPlan, rules, names: list[str]) -> list[str]:

@@ -80,6 +80,20 @@ def no_survivors(pids, timeout: float = 10.0) -> list[int]:
     return [p for p in pids if alive(p)]
 
 
+def survivors_named(pids: dict[str, int], timeout: float = 10.0) -> dict[str, str]:
+    """``no_survivors`` of named processes: each one still alive with what its threads
+    wait in (their kernel wait channels), to say why it did not end."""
+    def waits(pid: int) -> str:
+        try:
+            return ", ".join(sorted({(t / "wchan").read_text() or "running"
+                                     for t in Path(f"/proc/{pid}/task").iterdir()}))
+        except OSError:
+            return "?"
+
+    left = set(no_survivors(pids.values(), timeout))
+    return {name: waits(pid) for name, pid in pids.items() if pid in left}
+
+
 def eagc(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
     return subprocess.run([*EAGC, *args], capture_output=True, text=True, timeout=timeout)
 
@@ -109,7 +123,7 @@ def test_sigkill_of_the_launcher_leaves_no_child(tmp_path):
     t0 = time.monotonic()
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(10)
-    assert no_survivors(pids.values()) == []
+    assert survivors_named(pids) == {}
     print(f"every child gone {time.monotonic() - t0:.2f} s after the launcher's SIGKILL")
     open_recording(tmp_path / "run.mcap")  # the recorder, told to stop, finished its file
 
@@ -119,7 +133,7 @@ def test_sigterm_or_sighup_stops_the_run_with_an_incomplete_summary(tmp_path, si
     proc, lines, pids = start_run(tmp_path)
     os.kill(proc.pid, sig)
     assert proc.wait(30) == 128 + sig
-    assert no_survivors(pids.values()) == []
+    assert survivors_named(pids) == {}
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["complete"] is False
     assert signal.Signals(sig).name in summary["incomplete_reason"]
@@ -169,7 +183,7 @@ def test_a_run_id_live_on_the_router_is_refused(router, tmp_path):
     finally:
         proc.send_signal(signal.SIGINT)
         proc.wait(30)
-    assert no_survivors(pids.values()) == []
+    assert survivors_named(pids) == {}
 
 
 def test_replay_into_a_live_run_is_refused_then_rejected_and_not_recorded(router, tmp_path,
@@ -192,7 +206,7 @@ def test_replay_into_a_live_run_is_refused_then_rejected_and_not_recorded(router
     assert json.loads(counts["rejected"])["not this run (nonce)"] > 0
     rejected_by = summary["messages"]["rejected_by_receivers"]
     assert sum(r.get("not this run (nonce)", 0) for r in rejected_by.values()) > 0
-    assert no_survivors(pids.values()) == []
+    assert survivors_named(pids) == {}
 
 
 # outputs -------------------------------------------------------------------------------
@@ -259,7 +273,7 @@ def test_kill_9_of_the_recorder_loses_at_most_about_a_second(tmp_path):
     os.kill(pids["recorder"], signal.SIGKILL)
     sim_at_kill = float(re.findall(r"realtime:\s+([\d.]+)/", lines.text)[-1])
     assert proc.wait(30) == 1
-    assert no_survivors(pids.values()) == []
+    assert survivors_named(pids) == {}
     assert (tmp_path / "run.mcap").stat().st_size > 0
     res = eagc("recover", str(tmp_path / "run.mcap"))
     assert res.returncode == 0, res.stderr
@@ -306,7 +320,7 @@ def test_the_recording_is_never_empty_after_the_first_second(tmp_path):
     finally:
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10)
-    assert no_survivors(pids.values()) == []
+    assert survivors_named(pids) == {}
 
 
 # fail fast, say where ------------------------------------------------------------------
@@ -486,7 +500,7 @@ def test_a_stopped_process_is_reported_as_stopped(tmp_path):
     assert proc.wait(60) == 1, lines.text
     assert "process gen/G1 is stopped (SIGSTOP)" in lines.text
     assert "exit code None" not in lines.text
-    assert no_survivors(pids.values()) == []
+    assert survivors_named(pids) == {}
 
 
 def test_a_real_time_run_behind_its_speed_says_so(tmp_path):

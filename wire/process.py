@@ -37,6 +37,7 @@ from wire.transport import (
 )
 
 PEER_WAIT_S = 60.0  # how long a process waits for the tokens of its peers
+STOP_LOCK_WAIT_S = 2.0  # how long a stopping driver waits for a callback in progress
 
 
 class PeerTimeoutError(RuntimeError):
@@ -307,10 +308,16 @@ class CallbackDriver:
             # stopped (Ctrl-C, SIGTERM) or done: a callback in a tick now ends it, none starts
             # another. Only then the lock: the callbacks, taking it tick after tick, could
             # keep this thread from it for many ticks (a stopped plant ticked on for ~25,
-            # whose messages the recorder, stopped after it, never got)
+            # whose messages the recorder, stopped after it, never got). Waited for a
+            # while only: a callback blocked in a put to a peer that no longer reads holds
+            # it until Zenoh gives up on the link (its lease, 10 s), and a process told to
+            # stop must not wait that long; a callback that finishes later does nothing
             self.done.set()
-            with box.lock:
-                self._on_filed(None)
+            if box.lock.acquire(timeout=STOP_LOCK_WAIT_S):
+                try:
+                    self._on_filed(None)
+                finally:
+                    box.lock.release()
         if self.error is not None:
             raise self.error
 
