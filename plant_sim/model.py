@@ -500,11 +500,11 @@ def dense_jacobian(p: Plant, x: np.ndarray, load_scale: np.ndarray,
     per-call cost: a stepper's refresh of its dense factors at a limiter's kink."""
     rows, cols, vals = _nonlinear_entries(p, x, load_scale, res_scale)
     J = p.linear + _load_row_scale(p, load_scale)[:, None] * p.load_coupling_dense
-    J += summed_entries(rows, cols, vals, p.n)
+    J += _summed_entries(rows, cols, vals, p.n)
     return adjust_jacobian(p.gov, p.lay, x, np.zeros(p.lay.n_gen) if u is None else u, J)
 
 
-def summed_entries(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, n: int
+def _summed_entries(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, n: int
                    ) -> np.ndarray:
     """The (n, n) array of (row, col, value) entries, repeated entries summed (as a COO
     matrix's conversion sums them)."""
