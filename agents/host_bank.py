@@ -30,10 +30,10 @@ from wire.process import (
     Hosting,
     LockstepTicks,
     Outbox,
+    agent_mailbox,
     freeze_heap,
     numbered_payloads,
     rejected_counts,
-    subscribe_inputs,
     wait_for_receivers,
 )
 from wire.runconf import RunConfig
@@ -139,13 +139,8 @@ def serve_bank(conf: RunConfig, bank: GeneratorBank, n_ticks: int, hosting: Host
                                           nonce=conf.run_nonce, host=hosting.session))
                  for name in bank.names]
         outboxes = [Outbox(node, conf) for node in nodes]
-        boxes = []
-        for node, meas, cmd in zip(nodes, bank.meas_keys, bank.cmd_keys, strict=True):
-            box = subscribe_inputs(node, [meas, cmd, outboxes[0].keys.eos("plant")],
-                                   conf.wait_timeout_s, lock)
-            for key in (meas, cmd):
-                node.serve_latest(key, box.latest_payload)
-            boxes.append(box)
+        boxes = [agent_mailbox(node, [meas, cmd], conf, lock) for node, meas, cmd in
+                 zip(nodes, bank.meas_keys, bank.cmd_keys, strict=True)]
         for node in nodes:
             node.announce()
         receivers = sorted({"plant", *(f"area/{a}" for a in bank.areas)})

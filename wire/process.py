@@ -201,18 +201,15 @@ class Outbox:
         bundles: dict[str, list[tuple[str, bytes]]] = {}
         for o in outs:
             if isinstance(o, OutBatch):
-                for key, data in zip(o.keys, numbered_payloads(o, itertools.repeat(self.numbers)),
-                                     strict=True):
-                    if (b := bundle_of.get(key)) is None:
-                        self.node.put_bytes(key, data)
-                    else:
-                        bundles.setdefault(b, []).append((key, data))
-                continue
-            b = bundle_of.get(o.key)
-            if b is None:
-                self.send(o)
+                payloads = zip(o.keys, numbered_payloads(o, itertools.repeat(self.numbers)),
+                               strict=True)
             else:
-                bundles.setdefault(b, []).append((o.key, encode(self.numbers.message(o))))
+                payloads = ((o.key, encode(self.numbers.message(o))),)
+            for key, data in payloads:
+                if (b := bundle_of.get(key)) is None:
+                    self.node.put_bytes(key, data)
+                else:
+                    bundles.setdefault(b, []).append((key, data))
         for b, items in bundles.items():
             self.node.put_bundle(b, items)
 
@@ -476,6 +473,18 @@ class BundleFiler:
             self.box.put_many(mine)
 
 
+def agent_mailbox(node: Node, inputs: list[str], conf: RunConfig,
+                  lock: threading.Condition | None = None) -> Mailbox:
+    """An agent's mailbox: its inputs and the plant's end of stream, and the last payload of
+    each input served to a restarting peer (``serve_latest``); ``lock`` as
+    ``subscribe_inputs``."""
+    box = subscribe_inputs(node, [*inputs, Keys(node.run_id).eos("plant")],
+                           conf.wait_timeout_s, lock)
+    for key in inputs:
+        node.serve_latest(key, box.latest_payload)
+    return box
+
+
 def subscribe_inputs(node: Node, keys: list[str], timeout_s: float,
                      lock: threading.Condition | None = None) -> Mailbox:
     """A process's mailbox, filled straight from the subscriber callbacks of all its inputs
@@ -520,10 +529,8 @@ def serve(conf: RunConfig, process: str, build, realtime, watch=None,
         out = Outbox(node, conf, start)
         logic, n_ticks = build(out.keys)
         plant_eos = out.keys.eos("plant")
-        box = subscribe_inputs(node, [*logic.inputs(), plant_eos], conf.wait_timeout_s)
+        box = agent_mailbox(node, logic.inputs(), conf)
         box.since_tick = start
-        for key in logic.inputs():
-            node.serve_latest(key, box.latest_payload)
         plan = plan_of(conf) if hosting is None else hosting.plan
         if resume is not None:
             logic.resume(_fetch_message(node, logic, plan, start))
