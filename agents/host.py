@@ -17,9 +17,7 @@ numbering, and the recording is the same.
 
 from __future__ import annotations
 
-import os
 import pickle
-import signal
 import sys
 import threading
 import time
@@ -31,6 +29,7 @@ from wire.process import (
     AgentKilledError,
     Hosting,
     await_recording,
+    end_process,
     freeze_heap,
     serve,
     watch_recording,
@@ -223,9 +222,9 @@ def main(conf: RunConfig, work: HostWork) -> int:
             why = str(t.error) if isinstance(t.error, RuntimeError) else (
                 f"{type(t.error).__name__}: {t.error}")
             print(f"{work.host}: {t.agent.name}: {why}", file=sys.stderr, flush=True)
-            _exit_now(1)
+            end_process(1)
     except KeyboardInterrupt:  # stopped (SIGTERM) while its agents run
-        _exit_now(130)
+        end_process(130)
     if recorded is not None:
         await_recording(recorded, conf)
     if session.rejected:  # what reached no agent: payloads on its bundle key that were none
@@ -233,13 +232,3 @@ def main(conf: RunConfig, work: HostWork) -> int:
               file=sys.stderr, flush=True)
     session.close()  # every agent is done: nothing uses the session any more
     return 0
-
-
-def _exit_now(code: int) -> None:
-    """End the host while agent threads may still be inside Zenoh calls: no interpreter
-    shutdown under them (it can abort the process), no session close that waits for them."""
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(sig, signal.SIG_IGN)
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)

@@ -41,6 +41,7 @@ from wire.faults import FaultPlan
 from wire.process import freeze_heap, run_case, run_process
 from wire.protocol import Keys, decode, decode_or_none
 from wire.runconf import RunConfig, new_nonce, new_run_id, process_names
+from wire.supervision import STOP_GRACE_S
 from wire.transport import Node, free_tcp_endpoint, open_router
 
 
@@ -464,7 +465,7 @@ def _drain(q: queue.Queue, fn) -> None:
             pass
 
 
-def _stop_all(children: dict[str, Child], grace_s: float = 5.0) -> None:
+def _stop_all(children: dict[str, Child], grace_s: float = STOP_GRACE_S) -> None:
     """SIGTERM to every live child (the recorder last, so it records their ends), then wait.
     A running process takes it like Ctrl-C; one still starting up just ends, silently."""
     order = [c for n, c in children.items() if n != "recorder"]

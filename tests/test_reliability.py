@@ -6,6 +6,7 @@ process table for survivors."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -126,6 +127,68 @@ def test_sigkill_of_the_launcher_leaves_no_child(tmp_path):
     assert survivors_named(pids) == {}
     print(f"every child gone {time.monotonic() - t0:.2f} s after the launcher's SIGKILL")
     open_recording(tmp_path / "run.mcap")  # the recorder, told to stop, finished its file
+
+
+def test_stop_signals_in_a_burst_end_every_child_and_its_file(tmp_path):
+    """A launcher's SIGKILL reaches each child as several SIGTERMs (the kernel's parent-death
+    signal, sent again as the child is handed from the launcher's dying threads to init:
+    measured, three a child). Each child takes the first; the others must not cut its end
+    short (a session left open kept a generator agent alive for good)."""
+    proc, lines, pids = start_run(tmp_path)
+    for _ in range(3):
+        for pid in pids.values():
+            with contextlib.suppress(ProcessLookupError):  # ended already
+                os.kill(pid, signal.SIGTERM)
+        time.sleep(0.04)  # the next one lands while the children close their sessions
+    assert proc.wait(30) != 0
+    assert survivors_named(pids) == {}
+    assert "Traceback" not in lines.text, lines.text
+    assert open_recording(tmp_path / "run.mcap").message_count > 100
+
+
+def _child(code: str, env: dict[str, str] | None = None) -> subprocess.Popen:
+    """A Python child running ``code`` (with ``fn`` defined) through ``run_process``."""
+    prog = ("import threading, time\nfrom wire.process import run_process\n" + code
+            + "\nrun_process('test', fn)\n")
+    return subprocess.Popen([sys.executable, "-c", prog], stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, **(env or {})})
+
+
+def test_a_process_ends_with_its_code_whatever_threads_are_left():
+    """A thread still running (a Zenoh handler's, of a session left open) does not hold up
+    the end of a run's process, nor change its exit code."""
+    p = _child("def fn():\n    threading.Thread(target=time.sleep, args=(600,)).start()\n"
+               "    return 3")
+    try:
+        assert p.wait(20) == 3, p.stderr.read()
+    finally:
+        p.kill()
+        p.wait()
+
+
+def test_a_supervised_child_whose_stop_hangs_is_ended_by_the_kernel():
+    """Told to stop, a supervised child that does not end within its launcher's grace is
+    ended all the same (the launcher may be gone); one started by hand is left alone."""
+    from wire.supervision import STOP_GRACE_S
+
+    hang = ("def fn():\n    try:\n        time.sleep(600)\n    except KeyboardInterrupt:\n"
+            "        time.sleep(600)  # a stop that never ends\n")
+    # supervised by this test's process (wire.supervision: its parent at its start)
+    p = _child(hang, {"EAGC_SUPERVISOR_PID": str(os.getpid())})
+    by_hand = _child(hang)
+    try:
+        time.sleep(3.0)  # past its imports: the stop signal is taken by run_process's handler
+        t0 = time.monotonic()
+        for q in (p, by_hand):
+            q.send_signal(signal.SIGTERM)
+        assert p.wait(STOP_GRACE_S + 10) == -signal.SIGALRM
+        took = time.monotonic() - t0
+        assert STOP_GRACE_S < took < STOP_GRACE_S + 3, took
+        assert by_hand.poll() is None  # no supervisor: no deadline
+    finally:
+        for q in (p, by_hand):
+            q.kill()
+            q.wait()
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])

@@ -11,10 +11,11 @@ import signal
 import sys
 import threading
 import time
+import traceback
 from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NoReturn
 
 from wire.bundle import UNDECODABLE, BundleError
 from wire.bundle import unpack as unpack_bundle
@@ -26,7 +27,7 @@ from wire.profiling import dump as dump_profile
 from wire.profiling import profiled
 from wire.protocol import Keys, decode_or_none, encode, encode_batch
 from wire.runconf import RunConfig, impairment_setup
-from wire.supervision import die_with_supervisor, supervised
+from wire.supervision import bound_stop, die_with_supervisor, supervised
 from wire.transport import (
     HostSession,
     IdentityError,
@@ -44,7 +45,21 @@ class PeerTimeoutError(RuntimeError):
     """Expected processes did not come alive in time."""
 
 
+_stopping = False  # a stop signal was taken: the process is ending
+
+
 def _raise_interrupt(signum: int, frame: Any) -> None:
+    """A stop signal (SIGTERM; SIGHUP by hand) taken as Ctrl-C, once. Another one while the
+    process ends is ignored: it would cut its end short. A launcher's SIGKILL reaches each
+    child as three SIGTERMs (wire.supervision), and the second, raised while the child
+    lingered before closing its session, left the session open and the child alive for
+    good (measured). A supervised child is ended by the kernel if its end takes longer
+    than its launcher's grace (``bound_stop``)."""
+    global _stopping
+    if _stopping:
+        return
+    _stopping = True
+    bound_stop()
     raise KeyboardInterrupt
 
 
@@ -55,43 +70,71 @@ def freeze_heap() -> None:
     gc.freeze()
 
 
-def run_process(name: str, fn: Callable[..., int] | str, *args: Any) -> None:
-    """Entry of a spawned process: SIGTERM behaves like SIGINT, errors are one line, exit code set.
+def run_process(name: str, fn: Callable[..., int] | str, *args: Any) -> NoReturn:
+    """Entry of a run's process: SIGTERM behaves like SIGINT, errors are one line, the exit
+    code is set, and the process ends at once when its work is done (``end_process``).
 
     ``fn`` may be named as "module:function" (imported here, so the launcher need not)."""
+    code = 1
     try:
-        signal.signal(signal.SIGTERM, _raise_interrupt)
-        if not supervised():  # a closed terminal: as Ctrl-C (under eagc run, the
-            signal.signal(signal.SIGHUP, _raise_interrupt)  # launcher's to take)
-        die_with_supervisor()
-        if isinstance(fn, str):
-            import importlib
+        try:
+            signal.signal(signal.SIGTERM, _raise_interrupt)
+            if not supervised():  # a closed terminal: as Ctrl-C (under eagc run, the
+                signal.signal(signal.SIGHUP, _raise_interrupt)  # launcher's to take)
+            die_with_supervisor()
+            if isinstance(fn, str):
+                import importlib
 
-            module, _, attr = fn.partition(":")
-            fn = getattr(importlib.import_module(module), attr)
-        freeze_heap()
-        code = profiled(fn)(*args)
-        dump_profile(name)
-        if os.environ.get("EAGC_CPU_REPORT"):
-            ru = resource.getrusage(resource.RUSAGE_SELF)
-            print(f"{name}: cpu user {ru.ru_utime:.2f} s sys {ru.ru_stime:.2f} s", file=sys.stderr)
-    except KeyboardInterrupt:
-        code = 130
-    except (WaitTimeoutError, PeerTimeoutError) as exc:
-        print(f"{name}: {exc}", file=sys.stderr, flush=True)
-        code = 1
-    except (IdentityError, UnreachableError) as exc:
-        print(f"{name}: error: {exc}", file=sys.stderr, flush=True)
-        code = 2
-    except OSError as exc:  # a full disk, a file gone: one line, not a traceback
-        where = f" ({exc.filename})" if exc.filename else ""
-        print(f"{name}: error: {exc.strerror or exc}{where}", file=sys.stderr, flush=True)
-        code = 1
-    # ending anyway: a Ctrl-C or SIGTERM that arrives now (the interpreter waits for the
-    # session's threads at exit) must not print a KeyboardInterrupt traceback
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(sig, signal.SIG_IGN)
-    sys.exit(code)
+                module, _, attr = fn.partition(":")
+                fn = getattr(importlib.import_module(module), attr)
+            freeze_heap()
+            code = profiled(fn)(*args)
+            dump_profile(name)
+            if os.environ.get("EAGC_CPU_REPORT"):
+                ru = resource.getrusage(resource.RUSAGE_SELF)
+                print(f"{name}: cpu user {ru.ru_utime:.2f} s sys {ru.ru_stime:.2f} s",
+                      file=sys.stderr)
+        except KeyboardInterrupt:
+            code = 130
+        except (WaitTimeoutError, PeerTimeoutError) as exc:
+            print(f"{name}: {exc}", file=sys.stderr, flush=True)
+            code = 1
+        except (IdentityError, UnreachableError) as exc:
+            print(f"{name}: error: {exc}", file=sys.stderr, flush=True)
+            code = 2
+        except OSError as exc:  # a full disk, a file gone: one line, not a traceback
+            where = f" ({exc.filename})" if exc.filename else ""
+            print(f"{name}: error: {exc.strerror or exc}{where}", file=sys.stderr, flush=True)
+            code = 1
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else 1
+        except Exception:  # a bug: its traceback, as multiprocessing would print it
+            print(f"Process {name}:", file=sys.stderr)
+            traceback.print_exc()
+            code = 1
+    finally:
+        end_process(code)
+
+
+def end_process(code: int) -> NoReturn:
+    """End this process now with ``code``, its output flushed, without the interpreter's
+    shutdown: that waits for every thread still running, and a Zenoh handler's thread runs
+    as long as its session is open (measured: a generator agent whose session a stop left
+    open never ended, its main thread waiting for those threads); and Zenoh's teardown
+    could run under threads still inside Zenoh calls. A stop signal now is ignored."""
+    while True:
+        try:
+            for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+                signal.signal(sig, signal.SIG_IGN)
+            break
+        except KeyboardInterrupt:  # one taken just before it was ignored
+            continue
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # closed, or a reader gone
+            pass
+    os._exit(code)
 
 
 class Peers:

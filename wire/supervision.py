@@ -7,6 +7,14 @@ whatever killed the parent (SIGKILL included); elsewhere a thread watches the pa
 Either way a child whose parent is already gone by then (the race between its start and
 the prctl) ends at once. SIGTERM stops a child as Ctrl-C does (the recorder finishes its
 file). A process started by hand has no supervisor and is left alone.
+
+The kernel sends the signal each time the child is handed to a new parent: from the
+launcher's thread that started it to another of its threads as they die, then to init
+(measured: three SIGTERMs a child after a launcher's SIGKILL); a child takes the first
+(wire.process). A supervised child told to stop ends within the grace its launcher gives
+it (``STOP_GRACE_S``), even when that launcher is gone and its stop hangs: ``bound_stop``
+has the kernel end it (SIGALRM, whose default action ends a process whatever its threads
+are doing) one second after the grace.
 """
 
 from __future__ import annotations
@@ -22,6 +30,7 @@ from collections.abc import Iterator
 
 SUPERVISOR_ENV = "EAGC_SUPERVISOR_PID"
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
+STOP_GRACE_S = 5  # s a stopped child has to end before its launcher kills it
 
 
 @contextlib.contextmanager
@@ -62,6 +71,13 @@ def die_with_supervisor() -> None:
         return
     if not armed:
         threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
+
+
+def bound_stop() -> None:
+    """In a supervised child told to stop: be ended by the kernel if still there one second
+    after ``STOP_GRACE_S`` (the launcher, alive, acts first; gone, nothing else would)."""
+    if supervised():
+        signal.alarm(STOP_GRACE_S + 1)
 
 
 def _watch_parent(parent: int, every_s: float = 0.2) -> None:

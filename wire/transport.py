@@ -161,32 +161,37 @@ class Node:
         return self
 
     def __exit__(self, exc_type: object, *exc: object) -> None:
-        if exc_type is not None and self.host is None and self.sent:
-            # ended by an exception (Ctrl-C, SIGTERM): a session closed at once drops what
-            # it has not yet put on the wire (a stopped plant's last grid message: measured);
-            # a normal end waits for the recorder instead (wire.process.await_recording)
-            time.sleep(CLOSE_LINGER_S)
-        self.close()
+        try:
+            if exc_type is not None and self.host is None and self.sent:
+                # ended by an exception (Ctrl-C, SIGTERM): a session closed at once drops
+                # what it has not yet put on the wire (a stopped plant's last grid message:
+                # measured); a normal end waits for the recorder instead
+                # (wire.process.await_recording)
+                time.sleep(CLOSE_LINGER_S)
+        finally:  # closed even if a signal cuts the linger short
+            self.close()
 
     def close(self) -> None:
         """Undeclare everything, then close the session (an open one can hang exit)."""
         if self.session is None:
             return
-        if self._token is not None:
-            self._token.undeclare()
-            self._token = None
-        for key, receiver in self._routes:
-            self.host.unroute(key, receiver)  # type: ignore[union-attr]
-        self._routes.clear()
-        for s in self._subs:
-            s.undeclare()
-        for p in self._pubs.values():
-            p.undeclare()
-        self._subs.clear()
-        self._pubs.clear()
-        if self.host is None:
-            self.session.close()
-        self.session = None
+        try:
+            if self._token is not None:
+                self._token.undeclare()
+                self._token = None
+            for key, receiver in self._routes:
+                self.host.unroute(key, receiver)  # type: ignore[union-attr]
+            self._routes.clear()
+            for s in self._subs:
+                s.undeclare()
+            for p in self._pubs.values():
+                p.undeclare()
+            self._subs.clear()
+            self._pubs.clear()
+        finally:  # whatever an undeclaration raised: the session's threads end with it
+            if self.host is None:
+                self.session.close()
+            self.session = None
 
     def announce(self, patience_s: float = 0.0, unique: bool = True) -> None:
         """Declare this process's liveliness token (after its subscriptions exist). If a
