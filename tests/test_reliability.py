@@ -146,6 +146,31 @@ def test_stop_signals_in_a_burst_end_every_child_and_its_file(tmp_path):
     assert open_recording(tmp_path / "run.mcap").message_count > 100
 
 
+def _in_group(pgid: int) -> list[str]:
+    """Every process of process group ``pgid`` (zombies too): pid, state and command."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            head, _, rest = stat.read_text().rpartition(")")
+        except OSError:
+            continue
+        fields = rest.split()
+        if int(fields[2]) == pgid:
+            found.append(f"{stat.parent.name} {fields[0]} {head.partition('(')[2]}")
+    return found
+
+
+def test_a_finished_run_leaves_no_process_behind(tmp_path):
+    """When ``eagc run`` has exited, nothing of its run is left in its process group, not
+    even for a moment (multiprocessing's resource tracker outlived the launcher by a few
+    milliseconds, a process an operator's supervisor would have seen)."""
+    proc = subprocess.Popen([*EAGC, "run", "five_bus", "--duration", "1", "--quiet",
+                             "--out", str(tmp_path / "run")], start_new_session=True,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.wait(120) == 0, proc.stderr.read()
+    assert _in_group(proc.pid) == []
+
+
 def _child(code: str, env: dict[str, str] | None = None) -> subprocess.Popen:
     """A Python child running ``code`` (with ``fn`` defined) through ``run_process``."""
     prog = ("import threading, time\nfrom wire.process import run_process\n" + code
