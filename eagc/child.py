@@ -70,6 +70,21 @@ def wait_for_work(name: str, module: str, conn: Connection) -> None:
     run_process(name, fn, *args)
 
 
+def stop_resource_tracker() -> None:
+    """End multiprocessing's resource tracker (a process the first spawned child starts) once
+    no spawned child is left: left to see its last user's exit by itself, it outlived the
+    launcher by a few milliseconds, a process of the run still in its process group
+    (measured). Spawned children hold its pipe too, so it would wait for them: with one
+    alive it is left alone. multiprocessing starts it again when it spawns once more."""
+    from multiprocessing import resource_tracker
+
+    if mp.active_children():
+        return
+    stop = getattr(resource_tracker._resource_tracker, "_stop", None)
+    if stop is not None:
+        stop()
+
+
 class Prestarted:
     """Processes spawned (``spawn`` start method) before the run is configured, one per
     name; ``give(name, fn, *args)`` hands one its work, ``release()`` ends the others."""

@@ -32,6 +32,7 @@ from eagc.child import (
     entry_point,
     start_ignoring_sigint,
     start_order,
+    stop_resource_tracker,
 )
 from eagc.errors import UsageError
 from eagc.safefiles import write_atomically
@@ -179,7 +180,7 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
         signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM, signal.SIGHUP})
         try:
             _stop_all(children)
-            _stop_resource_tracker()
+            stop_resource_tracker()
             if router is not None:
                 router.close()
             _close_site_routers(site_routers)
@@ -464,18 +465,6 @@ def _drain(q: queue.Queue, fn) -> None:
             fn(item)
         except ValueError:
             pass
-
-
-def _stop_resource_tracker() -> None:
-    """End multiprocessing's resource tracker (a process the first spawned child starts)
-    with the run. Left to see the launcher's exit by itself, it outlived the launcher by a
-    few milliseconds: a process of the run still in its process group (measured). Started
-    again by multiprocessing if this process spawns once more."""
-    from multiprocessing import resource_tracker
-
-    stop = getattr(resource_tracker._resource_tracker, "_stop", None)
-    if stop is not None:
-        stop()
 
 
 def _stop_all(children: dict[str, Child], grace_s: float = STOP_GRACE_S) -> None:

@@ -84,8 +84,9 @@ def stderr_progress(label: str) -> Progress:
             return
         last[0] = now
         msg = f"{label}: {t:6.1f}/{total:.1f} s ({100 * t / total:3.0f} %)"
-        print(("\r" + msg) if tty else msg, end="" if tty and t < total else "\n",
-              file=sys.stderr, flush=True)
+        # one write: a Ctrl-C between print's pieces left the line open (measured)
+        sys.stderr.write(("\r" + msg if tty else msg) + ("" if tty and t < total else "\n"))
+        sys.stderr.flush()
 
     return show
 

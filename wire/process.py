@@ -106,8 +106,8 @@ def run_process(name: str, fn: Callable[..., int] | str, *args: Any) -> NoReturn
             where = f" ({exc.filename})" if exc.filename else ""
             print(f"{name}: error: {exc.strerror or exc}{where}", file=sys.stderr, flush=True)
             code = 1
-        except SystemExit as exc:
-            code = exc.code if isinstance(exc.code, int) else 1
+        except SystemExit as exc:  # as the interpreter reads it: None is 0
+            code = 0 if exc.code is None else exc.code if isinstance(exc.code, int) else 1
         except Exception:  # a bug: its traceback, as multiprocessing would print it
             print(f"Process {name}:", file=sys.stderr)
             traceback.print_exc()

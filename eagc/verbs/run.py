@@ -213,7 +213,7 @@ def auth_key_of(args: argparse.Namespace) -> str | None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from eagc.child import Prestarted, start_order
+    from eagc.child import Prestarted, start_order, stop_resource_tracker
     from eagc.launcher import stop_on_signals
     from topology import load_case
     from topology.load import announce_large_case
@@ -264,3 +264,4 @@ def main(args: argparse.Namespace) -> int:
                       deployment=deployment)
     finally:
         pre.release()
+        stop_resource_tracker()
