@@ -91,13 +91,36 @@ def _target(conf: RunConfig, name: str, mcap_path: Path, resume: int | None = No
     return (entry_point(name), *args, *(() if resume is None else (resume,)))
 
 
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
 def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
            quiet: bool = False, prestarted: Prestarted | None = None,
            deployment=None) -> int:
     """Run every process of ``conf``; returns the exit code of the run. ``prestarted``:
     processes already spawned (eagc.child), which then get their work instead of new ones.
     ``deployment`` (eagc.deployment.Deployment): agents on hosts, processes at sites (each
-    site a router of its own, in its network namespace if it names one)."""
+    site a router of its own, in its network namespace if it names one). The caller's
+    handlers of the stop signals are its own again when it returns."""
+    main = threading.current_thread() is threading.main_thread()
+    handlers = [signal.getsignal(sig) for sig in _STOP_SIGNALS] if main else []
+    try:
+        return _launch(conf, out_dir, connect, quiet, prestarted, deployment)
+    finally:
+        for sig, handler in zip(_STOP_SIGNALS, handlers, strict=False):
+            signal.signal(sig, handler)
+
+
+def _ignore_stop_signals() -> None:
+    """While the run stops and its summary is written: a second Ctrl-C or kill would cut
+    that short (measured: a second Ctrl-C 0.3 s after the first, and no summary.json)."""
+    if threading.current_thread() is threading.main_thread():
+        for sig in _STOP_SIGNALS:
+            signal.signal(sig, signal.SIG_IGN)
+
+
+def _launch(conf: RunConfig, out_dir: Path, connect: str | None, quiet: bool,
+            prestarted: Prestarted | None, deployment) -> int:
     case = load_case(conf.case, conf.scenario)
     duration = conf.duration or case.scenario.duration_s
     mcap_path = out_dir / "run.mcap"
@@ -177,15 +200,12 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
         _failure[:] = [f"interrupted by {signal.Signals(signum).name}"]
         print(f"eagc run: {_failure[0]}, stopping every process", file=sys.stderr, flush=True)
     finally:
-        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM, signal.SIGHUP})
-        try:
-            _stop_all(children)
-            stop_resource_tracker()
-            if router is not None:
-                router.close()
-            _close_site_routers(site_routers)
-        finally:
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM, signal.SIGHUP})
+        _ignore_stop_signals()  # until launch returns
+        _stop_all(children)
+        stop_resource_tracker()
+        if router is not None:
+            router.close()
+        _close_site_routers(site_routers)
     wall_s = round(time.monotonic() - t_start, 3)
     if status == 0:
         summary["wall_s"] = wall_s

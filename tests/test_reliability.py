@@ -231,6 +231,22 @@ def test_sigterm_or_sighup_stops_the_run_with_an_incomplete_summary(tmp_path, si
     assert "Traceback" not in lines.text
 
 
+def test_a_second_ctrl_c_while_the_run_stops_changes_nothing(tmp_path):
+    """An impatient operator's second Ctrl-C, while every process is being stopped: the
+    same exit, summary and complete file, no traceback, nothing left running."""
+    proc, lines, pids = start_run(tmp_path)
+    os.kill(proc.pid, signal.SIGINT)
+    time.sleep(0.3)
+    with contextlib.suppress(ProcessLookupError):  # stopped already
+        os.kill(proc.pid, signal.SIGINT)
+    assert proc.wait(30) == 128 + signal.SIGINT
+    assert survivors_named(pids) == {}
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["complete"] is False and "SIGINT" in summary["incomplete_reason"]
+    assert open_recording(tmp_path / "run.mcap").message_count > 100
+    assert "Traceback" not in lines.text
+
+
 # identity, run nonce, replay -----------------------------------------------------------
 
 @pytest.fixture()
