@@ -106,5 +106,26 @@ def main(argv: list[str] | None = None) -> int:
         return 1
 
 
+def entry() -> None:
+    """The ``eagc`` program: ``main``, then exit with its code. Its outcome is decided once
+    ``main`` returns: a Ctrl-C or kill that comes while the interpreter exits is ignored,
+    not a death by that signal (measured: a second Ctrl-C 0.3 s after the first, landing
+    there, ended ``eagc run`` by SIGINT instead of with its 130)."""
+    import signal
+
+    code = 1
+    try:
+        code = main()
+    finally:
+        while True:
+            try:
+                for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+                    signal.signal(sig, signal.SIG_IGN)
+                break
+            except KeyboardInterrupt:  # one taken just before it was ignored
+                continue
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
