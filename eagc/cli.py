@@ -111,19 +111,13 @@ def entry() -> None:
     ``main`` returns: a Ctrl-C or kill that comes while the interpreter exits is ignored,
     not a death by that signal (measured: a second Ctrl-C 0.3 s after the first, landing
     there, ended ``eagc run`` by SIGINT instead of with its 130)."""
-    import signal
+    from wire.supervision import ignore_stop_signals
 
     code = 1
     try:
         code = main()
     finally:
-        while True:
-            try:
-                for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-                    signal.signal(sig, signal.SIG_IGN)
-                break
-            except KeyboardInterrupt:  # one taken just before it was ignored
-                continue
+        ignore_stop_signals()
     sys.exit(code)
 
 

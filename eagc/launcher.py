@@ -42,7 +42,7 @@ from wire.faults import FaultPlan
 from wire.process import freeze_heap, run_case, run_process
 from wire.protocol import Keys, decode, decode_or_none
 from wire.runconf import RunConfig, new_nonce, new_run_id, process_names
-from wire.supervision import STOP_GRACE_S
+from wire.supervision import STOP_GRACE_S, STOP_SIGNALS, ignore_stop_signals
 from wire.transport import Node, free_tcp_endpoint, open_router
 
 
@@ -91,9 +91,6 @@ def _target(conf: RunConfig, name: str, mcap_path: Path, resume: int | None = No
     return (entry_point(name), *args, *(() if resume is None else (resume,)))
 
 
-_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-
-
 def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
            quiet: bool = False, prestarted: Prestarted | None = None,
            deployment=None) -> int:
@@ -103,11 +100,11 @@ def launch(conf: RunConfig, out_dir: Path, connect: str | None = None,
     site a router of its own, in its network namespace if it names one). The caller's
     handlers of the stop signals are its own again when it returns."""
     main = threading.current_thread() is threading.main_thread()
-    handlers = [signal.getsignal(sig) for sig in _STOP_SIGNALS] if main else []
+    handlers = [signal.getsignal(sig) for sig in STOP_SIGNALS] if main else []
     try:
         return _launch(conf, out_dir, connect, quiet, prestarted, deployment)
     finally:
-        for sig, handler in zip(_STOP_SIGNALS, handlers, strict=False):
+        for sig, handler in zip(STOP_SIGNALS, handlers, strict=False):
             signal.signal(sig, handler)
 
 
@@ -115,8 +112,7 @@ def _ignore_stop_signals() -> None:
     """While the run stops and its summary is written: a second Ctrl-C or kill would cut
     that short (measured: a second Ctrl-C 0.3 s after the first, and no summary.json)."""
     if threading.current_thread() is threading.main_thread():
-        for sig in _STOP_SIGNALS:
-            signal.signal(sig, signal.SIG_IGN)
+        ignore_stop_signals()
 
 
 def _launch(conf: RunConfig, out_dir: Path, connect: str | None, quiet: bool,

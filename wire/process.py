@@ -27,7 +27,7 @@ from wire.profiling import dump as dump_profile
 from wire.profiling import profiled
 from wire.protocol import Keys, decode_or_none, encode, encode_batch
 from wire.runconf import RunConfig, impairment_setup
-from wire.supervision import bound_stop, die_with_supervisor, supervised
+from wire.supervision import bound_stop, die_with_supervisor, ignore_stop_signals, supervised
 from wire.transport import (
     HostSession,
     IdentityError,
@@ -122,13 +122,7 @@ def end_process(code: int) -> NoReturn:
     as long as its session is open (measured: a generator agent whose session a stop left
     open never ended, its main thread waiting for those threads); and Zenoh's teardown
     could run under threads still inside Zenoh calls. A stop signal now is ignored."""
-    while True:
-        try:
-            for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-                signal.signal(sig, signal.SIG_IGN)
-            break
-        except KeyboardInterrupt:  # one taken just before it was ignored
-            continue
+    ignore_stop_signals()
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()

@@ -73,6 +73,21 @@ def die_with_supervisor() -> None:
         threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
 
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # Ctrl-C, kill, closed terminal
+
+
+def ignore_stop_signals() -> None:
+    """Ignore every stop signal from now on (a process whose outcome is decided); one taken
+    just before, whose KeyboardInterrupt comes while this runs, is absorbed."""
+    while True:
+        try:
+            for sig in STOP_SIGNALS:
+                signal.signal(sig, signal.SIG_IGN)
+            return
+        except KeyboardInterrupt:
+            continue
+
+
 def bound_stop() -> None:
     """In a supervised child told to stop: be ended by the kernel if still there one second
     after ``STOP_GRACE_S`` (the launcher, alive, acts first; gone, nothing else would)."""
