@@ -7,7 +7,8 @@
     (histogram figure docs/figures/latency_realtime.png);
   * the floor of both on this machine: a skeleton of a five_bus tick (one plant-like
     process, four agents that answer at once, a recorder-like subscriber), lock-step
-    and paced at 20 ms, through the same transport, with nothing computed;
+    and paced at 20 ms, through the same transport, with nothing computed; and paced, the
+    run's own message pattern with nothing computed (bench/floors.py);
   * ieee39 with one process per generator agent: wall time and memory per process
     (peak RSS and PSS, read from /proc while the run goes).
 
@@ -29,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 from common import EAGC, checkout_env, emit  # bench/common.py (scripts run from bench/)
+from floors import pattern_floor  # bench/floors.py
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -350,6 +352,13 @@ def main() -> int:
     paced = skeleton(4, 1000, 0.02)
     lat["baseline_skeleton_paced"] = paced
     lat["ratio_p50_to_skeleton"] = round(lat["p50"] / paced["p50"], 2)
+    # the run's own message pattern, nothing computed (bench/floors.py), and the skeleton again
+    pattern = pattern_floor("process_per_agent", 1000, 0.02)
+    again = skeleton(4, 1000, 0.02)
+    lat["floor_pattern_paced"] = pattern
+    lat["floor_pattern_ratio_p50_to_skeleton"] = round(
+        pattern["p50"] / ((paced["p50"] + again["p50"]) / 2), 2)
+    lat["ratio_p50_to_pattern"] = round(lat["p50"] / pattern["p50"], 2)
     res["realtime_latency_five_bus_20s"] = lat
     print(f"real-time latency: {lat}", file=sys.stderr)
     res["ieee39_eagc_10s_lockstep"] = ieee39_memory(10.0)

@@ -7,13 +7,14 @@
     the difference of their PSS (from /proc) per extra agent;
   * the runtime's overhead: five_bus lock-step tick against the skeleton of
     bench/distributed.py in the same run (measured before and after every run), one
-    process per agent and hosted;
+    process per agent and hosted; and its floors (bench/floors.py): the run's own message
+    pattern with nothing computed, and the computation with no messages;
   * distributed lock-step wall per simulated second against the number of agents, with a
     host per area, over five_bus, ieee39, case118, ACTIVSg200, ACTIVSg500 and ACTIVSg2000
     (a case that does not load is reported with its error line).
 
 Usage: python bench/hosts.py [--large case118] [--duration 60] [--cases ...] [--repeat 2]
-       [--only-overhead] [--json OUT]
+       [--only-overhead] [--json OUT] [--figure PNG]
 Progress on stderr; results as JSON on stdout.
 """
 
@@ -32,6 +33,8 @@ import time
 from pathlib import Path
 
 from common import EAGC, checkout_env, emit  # bench/common.py (scripts run from bench/)
+
+ROOT = Path(__file__).resolve().parent.parent
 
 CASES = ["five_bus", "ieee39", "case118", "case_ACTIVSg200", "case_ACTIVSg500",
          "case_ACTIVSg2000"]
@@ -152,7 +155,70 @@ def overhead(repeat: int) -> dict:
         best = min(rs, key=lambda r: r["per_tick_ms"])
         out[label] = {**best, "median_ratio_to_skeleton": round(statistics.median(
             r["ratio_to_skeleton"] for r in rs), 2), "runs": rs}
+    out["floors"] = pattern_floors()
     return out
+
+
+def pattern_floors() -> dict:
+    """What of the overhead is the run's message pattern and its computation (bench/floors.py):
+    per placement, its pattern with nothing computed, against the skeleton measured before
+    and after it; and the in-process computation, per tick. Their sum is about the least a
+    tick can take (one host: exactly so, the plant and the host wait for each other)."""
+    from distributed import skeleton  # bench/distributed.py
+    from floors import compute_floor, pattern_floor  # bench/floors.py
+
+    out: dict = {"compute_per_tick_ms": compute_floor()["per_tick_ms"]}
+    before = skeleton(4, 3000)["per_tick_ms"]
+    for label in ("process_per_agent", "host_per_area", "one_host"):
+        pattern = pattern_floor(label, 3000)["per_tick_ms"]
+        after = skeleton(4, 3000)["per_tick_ms"]
+        floor = (before + after) / 2
+        out[label] = {"pattern_per_tick_ms": pattern, "skeleton_per_tick_ms": round(floor, 3),
+                      "pattern_ratio_to_skeleton": round(pattern / floor, 2),
+                      "pattern_and_compute_ratio_to_skeleton": round(
+                          (pattern + out["compute_per_tick_ms"]) / floor, 2)}
+        print(f"hosts: floor {label}: {out[label]}", file=sys.stderr)
+        before = after
+    return out
+
+
+def overhead_figure(ovh: dict, path: Path) -> None:
+    """Each placement's median tick against the skeleton, split into its floors: the run's
+    message pattern with nothing computed, the computation with no messages, and the rest
+    (the runtime's own work); with the targets."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fl = ovh["floors"]
+    labels = {"process_per_agent": "one process\nper agent", "host_per_area": "a host\nper area",
+              "one_host": "one host"}
+    targets = {"process_per_agent": 2.0, "host_per_area": 1.0, "one_host": 1.0}
+    fig, ax = plt.subplots(figsize=(7, 3.8))
+    for i, key in enumerate(labels):
+        total = ovh[key]["median_ratio_to_skeleton"]
+        pattern = fl[key]["pattern_ratio_to_skeleton"]
+        both = fl[key]["pattern_and_compute_ratio_to_skeleton"]
+        bottom = 0.0
+        for h, color, name in ((pattern, "tab:gray", "message pattern, nothing computed"),
+                               (both - pattern, "tab:blue", "computation, no messages"),
+                               (max(total - both, 0.0), "tab:orange",
+                                "the rest: the runtime's own work")):
+            ax.bar(i, h, bottom=bottom, color=color, width=0.6, label=name if i == 0 else None)
+            bottom += h
+        ax.text(i, total + 0.05, f"{total:.2f} ×", ha="center", fontsize=8)
+        ax.plot([i - 0.38, i + 0.38], [targets[key]] * 2, color="tab:red", ls="--", lw=1.2,
+                label="target" if i == 0 else None)
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.set_xticks(range(len(labels)), list(labels.values()))
+    ax.set_ylabel("lock-step tick / the skeleton's (same run)")
+    ax.set_title("five_bus E-AGC lock-step, 60 s: the tick against the skeleton "
+                 f"(median of {len(ovh['one_host']['runs'])} runs), and its floors", fontsize=9)
+    ax.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def main() -> int:
@@ -165,11 +231,14 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=2, help="runs of each overhead case (best)")
     ap.add_argument("--only-overhead", action="store_true")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--figure", type=Path, default=ROOT / "docs/figures/overhead_floors.png",
+                    help="the overhead and its floors (PNG)")
     args = ap.parse_args()
     res: dict = {"machine": {"cpus": os.cpu_count(),
                              "load_average": os.getloadavg()}}
     print("hosts: overhead against the skeleton, five_bus lock-step ...", file=sys.stderr)
     res["overhead_five_bus_lockstep"] = overhead(args.repeat)
+    overhead_figure(res["overhead_five_bus_lockstep"], args.figure)
     if args.only_overhead:
         return emit(res, args.json)
     print(f"hosts: {args.large} {args.duration:g} s, a host per area ...", file=sys.stderr)
