@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 from common import EAGC, checkout_env, emit  # bench/common.py (scripts run from bench/)
-from floors import pattern_floor  # bench/floors.py
+from floors import pattern_floor, tick_figures, timed_ticks  # bench/floors.py
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -247,7 +247,7 @@ def skeleton(n_agents: int = 4, ticks: int = 3000, gap_s: float = 0.0) -> dict:
             node.subscribe("eagc/bench/gen/*/u", _Replies())  # type: ignore[arg-type]
             payload = b"x" * 110
 
-            def tick(timeout: float) -> bool:
+            def tick(_k: int, timeout: float) -> bool:
                 with cond:
                     state["got"], state["t0"] = 0, time.perf_counter()
                 for i in range(n_agents):
@@ -256,28 +256,18 @@ def skeleton(n_agents: int = 4, ticks: int = 3000, gap_s: float = 0.0) -> dict:
                     return cond.wait_for(lambda: state["got"] >= n_agents, timeout)
 
             deadline = time.monotonic() + 30.0
-            while not tick(0.2):  # until every agent answers
+            while not tick(0, 0.2):  # until every agent answers
                 if time.monotonic() > deadline:
                     raise RuntimeError("skeleton agents did not come up")
             for _ in range(50):  # warm up
-                tick(1.0)
+                tick(0, 1.0)
             latency.clear()
-            t0 = time.perf_counter()
-            for _ in range(ticks):
-                if gap_s:
-                    time.sleep(gap_s)
-                tick(1.0)
-            loop = time.perf_counter() - t0
+            loop, _ = timed_ticks(tick, 0, ticks, gap_s)
     finally:
         for p in procs:
             p.kill()
         router.close()
-    lat = np.array(latency)
-    out = {"agents": n_agents, "ticks": ticks, "unit": "us",
-           **{f"p{p}": round(float(np.percentile(lat, p)), 1) for p in (50, 90, 99)}}
-    if not gap_s:
-        out["per_tick_ms"] = round(1e3 * loop / ticks, 3)
-    return out
+    return {"agents": n_agents, **tick_figures(latency, loop, ticks, gap_s)}
 
 
 def _memory_of(pid: int) -> tuple[int, int]:

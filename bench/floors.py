@@ -269,23 +269,35 @@ def pattern_floor(placement: str = "process_per_agent", ticks: int = 3000,
             for k in range(first - SYSTEM_EVERY, first):
                 tick(k, 1.0)
             latency.clear()
-            t0, missed = time.perf_counter(), 0
-            for k in range(first, first + ticks):
-                if gap_s:
-                    time.sleep(gap_s)
-                missed += not tick(k, 1.0)
-            loop = time.perf_counter() - t0
+            loop, missed = timed_ticks(tick, first, ticks, gap_s)
     finally:
         for p in procs:
             p.kill()
         router.close()
-    lat = np.array(latency)
     if missed:  # a floor that lost answers is no floor
         raise RuntimeError(f"pattern floor ({placement}): {missed} of {ticks} ticks unanswered")
-    out = {"placement": placement, "processes": len(procs) + 1, "ticks": ticks, "unit": "us",
+    return {"placement": placement, "processes": len(procs) + 1,
+            **tick_figures(latency, loop, ticks, gap_s)}
+
+
+def timed_ticks(tick, first: int, ticks: int, gap_s: float) -> tuple[float, int]:
+    """``tick(k, timeout)`` for k = first .. first + ticks - 1, one every ``gap_s`` (0: back
+    to back): the wall seconds they took and how many went unanswered."""
+    t0, missed = time.perf_counter(), 0
+    for k in range(first, first + ticks):
+        if gap_s:
+            time.sleep(gap_s)
+        missed += not tick(k, 1.0)
+    return time.perf_counter() - t0, missed
+
+
+def tick_figures(latency: list[float], loop_s: float, ticks: int, gap_s: float) -> dict:
+    """The latencies' percentiles (us) and, lock-step, the time a tick (ms)."""
+    lat = np.array(latency)
+    out = {"ticks": ticks, "unit": "us",
            **{f"p{p}": round(float(np.percentile(lat, p)), 1) for p in (50, 90, 99)}}
     if not gap_s:
-        out["per_tick_ms"] = round(1e3 * loop / ticks, 3)
+        out["per_tick_ms"] = round(1e3 * loop_s / ticks, 3)
     return out
 
 
