@@ -5,8 +5,9 @@
   * real time at speed 1, --repeat runs: latency from the put of a generator's meas(k) to
     its u(k) reaching the plant, its distribution over all runs and each run's p50 and p99
     (histogram figure docs/figures/latency_realtime.png);
-  * the floor of both on this machine: a skeleton of a five_bus tick (one plant-like
-    process, four agents that answer at once, a recorder-like subscriber), lock-step
+  * the floor of both on this machine: the skeleton of a five_bus tick (bench/floors.py:
+    one plant-like process, four agents that answer at once, a recorder-like subscriber),
+    lock-step
     and paced at 20 ms, through the same transport, with nothing computed; and paced, the
     run's own message pattern with nothing computed (bench/floors.py);
   * ieee39 with one process per generator agent: wall time and memory per process
@@ -30,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 from common import EAGC, checkout_env, emit  # bench/common.py (scripts run from bench/)
-from floors import pattern_floor, tick_figures, timed_ticks  # bench/floors.py
+from floors import monolithic, pattern_floor, skeleton  # bench/floors.py
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -62,20 +63,6 @@ def lockstep(case_name: str, control: str, duration: float, repeat: int,
                         "messages": len(times),
                         "per_tick_ms": round(1e3 * loop / round(duration / 0.02), 3)}
     return {**best, "median_wall_s": round(float(np.median(walls)), 3), "runs_wall_s": walls}
-
-
-def monolithic(case_name: str, control: str, duration: float, repeat: int) -> float:
-    from eagc.simulate import simulate
-    from topology import load_case
-
-    case = load_case(case_name)
-    simulate(case, control, 1.0)  # warm-up
-    best = np.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        simulate(case, control, duration)
-        best = min(best, time.perf_counter() - t0)
-    return float(best)
 
 
 def realtime_latency(duration: float, repeat: int, figure: Path | None) -> dict:
@@ -181,93 +168,6 @@ def bare_round_trip(n: int = 400, gap_s: float = 0.02) -> dict:
     r = np.array(rtt)
     return {"samples": int(r.size), "unit": "us",
             **{f"p{p}": round(float(np.percentile(r, p)), 1) for p in (50, 99)}}
-
-
-def _skeleton_agent(endpoint: str, i: int, lifetime_s: float, express: bool) -> None:
-    """An agent that does no work: answers meas(k) on its key with a payload of u's size."""
-    from wire.transport import Node
-
-    with Node(endpoint, "bench", f"agent{i}", express=express) as node:
-
-        class _Reply:
-            def put(self, item) -> None:
-                node.put_bytes(f"eagc/bench/gen/{i}/u", item.payload[:60])
-
-        node.subscribe(f"eagc/bench/plant/{i}/meas", _Reply())  # type: ignore[arg-type]
-        time.sleep(lifetime_s)
-
-
-def _skeleton_recorder(endpoint: str, lifetime_s: float, express: bool) -> None:
-    """Subscribes to everything, like the recorder (same scheduling class), stores nothing."""
-    from recordings.recorder import yield_cpu_to_control
-    from wire.transport import Node
-
-    yield_cpu_to_control()
-    with Node(endpoint, "bench", "recorder", express=express) as node:
-        node.subscribe("eagc/bench/**")
-        time.sleep(lifetime_s)
-
-
-def skeleton(n_agents: int = 4, ticks: int = 3000, gap_s: float = 0.0) -> dict:
-    """Baseline: the message pattern of a five_bus tick with nothing computed. A plant-like
-    process puts one 110-byte meas to each of ``n_agents`` agent processes, which answer at
-    once; a recorder-like process subscribes to all. Lock-step (``gap_s`` 0): ticks as fast
-    as the replies allow, the floor of the tick loop; paced (one tick per ``gap_s``): the
-    latency from the first put to each reply, the floor of meas(k) -> u(k) in real time.
-    Puts are batched in lock-step and express when paced, as in the runs."""
-    import multiprocessing as mp
-    import threading as th
-
-    from wire.transport import Node, free_tcp_endpoint, open_router
-
-    endpoint = free_tcp_endpoint()
-    router = open_router(endpoint)
-    ctx = mp.get_context("spawn")
-    life, express = 20.0 + ticks * max(gap_s, 0.003), gap_s > 0
-    procs = [ctx.Process(target=_skeleton_agent, args=(endpoint, i, life, express), daemon=True)
-             for i in range(n_agents)]
-    procs.append(ctx.Process(target=_skeleton_recorder, args=(endpoint, life, express),
-                             daemon=True))
-    for p in procs:
-        p.start()
-    cond = th.Condition()
-    state = {"got": 0, "t0": 0.0}
-    latency: list[float] = []
-
-    class _Replies:
-        def put(self, item) -> None:
-            with cond:
-                latency.append((time.perf_counter() - state["t0"]) * 1e6)
-                state["got"] += 1
-                if state["got"] >= n_agents:
-                    cond.notify()
-
-    try:
-        with Node(endpoint, "bench", "plant", express=express) as node:
-            node.subscribe("eagc/bench/gen/*/u", _Replies())  # type: ignore[arg-type]
-            payload = b"x" * 110
-
-            def tick(_k: int, timeout: float) -> bool:
-                with cond:
-                    state["got"], state["t0"] = 0, time.perf_counter()
-                for i in range(n_agents):
-                    node.put_bytes(f"eagc/bench/plant/{i}/meas", payload)
-                with cond:
-                    return cond.wait_for(lambda: state["got"] >= n_agents, timeout)
-
-            deadline = time.monotonic() + 30.0
-            while not tick(0, 0.2):  # until every agent answers
-                if time.monotonic() > deadline:
-                    raise RuntimeError("skeleton agents did not come up")
-            for _ in range(50):  # warm up
-                tick(0, 1.0)
-            latency.clear()
-            loop, _ = timed_ticks(tick, 0, ticks, gap_s)
-    finally:
-        for p in procs:
-            p.kill()
-        router.close()
-    return {"agents": n_agents, **tick_figures(latency, loop, ticks, gap_s)}
 
 
 def _memory_of(pid: int) -> tuple[int, int]:

@@ -16,7 +16,11 @@ is the computation, so what is left is the runtime's own:
   * ``pattern_floor("host_per_area")``: a host per area (``--hosts per-area``): a bundle
     each way per host, z_r put alone to the coordinator's own process;
   * ``compute_floor()``: the same case's computation with no messages: ``eagc simulate``'s
-    in-process loop (plant and every agent's law), per tick.
+    in-process loop (plant and every agent's law), per tick (``monolithic``, which
+    bench/distributed.py also reports).
+
+The skeleton itself (``skeleton``: a plant-like process, four agents that answer at once, a
+recorder-like subscriber) lives here too, with the other baselines that compute nothing.
 
 Lock-step (``gap_s`` 0): ticks as fast as the four u allow; paced (one tick per ``gap_s``):
 the latency from the put of each generator's meas to its u at the plant, as a run's
@@ -60,6 +64,13 @@ def area_of(g: int) -> int:
     return g * AREAS // GENS
 
 
+class _Ignore:
+    """Takes a sample and drops it (an input a process receives and does nothing with)."""
+
+    def put(self, item) -> None:
+        pass
+
+
 def _agent(endpoint: str, role: str, index: int, lifetime_s: float, express: bool) -> None:
     """A generator agent, an area agent or the coordinator answering what it receives as
     its counterpart in a run does, with payloads of the run's sizes."""
@@ -96,10 +107,6 @@ def _agent(endpoint: str, role: str, index: int, lifetime_s: float, express: boo
                 if k % SYSTEM_EVERY == 0 and arrived(k, AREAS):
                     for a in range(AREAS):
                         node.put_bytes(f"{ROOT}/system/us/{a}", payload("us", k))
-
-        class _Ignore:
-            def put(self, item) -> None:
-                pass
 
         if role == "gen":
             node.subscribe(f"{ROOT}/plant/{index}/meas", _Gen())  # type: ignore[arg-type]
@@ -146,10 +153,6 @@ def _host(endpoint: str, name: str, lifetime_s: float, express: bool) -> None:
                     for key, d in zr:
                         node.put_bytes(key, d)
 
-        class _Ignore:
-            def put(self, item) -> None:
-                pass
-
         node.subscribe(f"{ROOT}/bundle/plant/{name}", _Bundle())  # type: ignore[arg-type]
         if name != "all":
             for a in areas:
@@ -158,6 +161,7 @@ def _host(endpoint: str, name: str, lifetime_s: float, express: bool) -> None:
 
 
 def _recorder(endpoint: str, lifetime_s: float, express: bool) -> None:
+    """Subscribes to everything, like the recorder (same scheduling class), stores nothing."""
     from recordings.recorder import yield_cpu_to_control
     from wire.transport import Node
 
@@ -165,6 +169,82 @@ def _recorder(endpoint: str, lifetime_s: float, express: bool) -> None:
     with Node(endpoint, "bench", "recorder", express=express) as node:
         node.subscribe(f"{ROOT}/**")
         time.sleep(lifetime_s)
+
+
+def _skeleton_agent(endpoint: str, i: int, lifetime_s: float, express: bool) -> None:
+    """An agent that does no work: answers meas(k) on its key with a payload of u's size."""
+    from wire.transport import Node
+
+    with Node(endpoint, "bench", f"agent{i}", express=express) as node:
+
+        class _Reply:
+            def put(self, item) -> None:
+                node.put_bytes(f"eagc/bench/gen/{i}/u", item.payload[:60])
+
+        node.subscribe(f"eagc/bench/plant/{i}/meas", _Reply())  # type: ignore[arg-type]
+        time.sleep(lifetime_s)
+
+
+def skeleton(n_agents: int = 4, ticks: int = 3000, gap_s: float = 0.0) -> dict:
+    """Baseline: the message pattern of a five_bus tick with nothing computed. A plant-like
+    process puts one 110-byte meas to each of ``n_agents`` agent processes, which answer at
+    once; a recorder-like process subscribes to all. Lock-step (``gap_s`` 0): ticks as fast
+    as the replies allow, the floor of the tick loop; paced (one tick per ``gap_s``): the
+    latency from the first put to each reply, the floor of meas(k) -> u(k) in real time.
+    Puts are batched in lock-step and express when paced, as in the runs."""
+    import multiprocessing as mp
+    import threading as th
+
+    from wire.transport import Node, free_tcp_endpoint, open_router
+
+    endpoint = free_tcp_endpoint()
+    router = open_router(endpoint)
+    ctx = mp.get_context("spawn")
+    life, express = 20.0 + ticks * max(gap_s, 0.003), gap_s > 0
+    procs = [ctx.Process(target=_skeleton_agent, args=(endpoint, i, life, express), daemon=True)
+             for i in range(n_agents)]
+    procs.append(ctx.Process(target=_recorder, args=(endpoint, life, express),
+                             daemon=True))
+    for p in procs:
+        p.start()
+    cond = th.Condition()
+    state = {"got": 0, "t0": 0.0}
+    latency: list[float] = []
+
+    class _Replies:
+        def put(self, item) -> None:
+            with cond:
+                latency.append((time.perf_counter() - state["t0"]) * 1e6)
+                state["got"] += 1
+                if state["got"] >= n_agents:
+                    cond.notify()
+
+    try:
+        with Node(endpoint, "bench", "plant", express=express) as node:
+            node.subscribe("eagc/bench/gen/*/u", _Replies())  # type: ignore[arg-type]
+            payload = b"x" * 110
+
+            def tick(_k: int, timeout: float) -> bool:
+                with cond:
+                    state["got"], state["t0"] = 0, time.perf_counter()
+                for i in range(n_agents):
+                    node.put_bytes(f"eagc/bench/plant/{i}/meas", payload)
+                with cond:
+                    return cond.wait_for(lambda: state["got"] >= n_agents, timeout)
+
+            deadline = time.monotonic() + 30.0
+            while not tick(0, 0.2):  # until every agent answers
+                if time.monotonic() > deadline:
+                    raise RuntimeError("skeleton agents did not come up")
+            for _ in range(50):  # warm up
+                tick(0, 1.0)
+            latency.clear()
+            loop, _ = timed_ticks(tick, 0, ticks, gap_s)
+    finally:
+        for p in procs:
+            p.kill()
+        router.close()
+    return {"agents": n_agents, **tick_figures(latency, loop, ticks, gap_s)}
 
 
 def pattern_floor(placement: str = "process_per_agent", ticks: int = 3000,
@@ -301,19 +381,26 @@ def tick_figures(latency: list[float], loop_s: float, ticks: int, gap_s: float) 
     return out
 
 
-def compute_floor(duration: float = 60.0, repeat: int = 3) -> dict:
-    """five_bus E-AGC in process (``eagc simulate``'s loop: the plant and every agent's law,
-    no messages): the best per-tick time of ``repeat`` runs."""
+def monolithic(case_name: str, control: str, duration: float, repeat: int) -> float:
+    """Best wall seconds of ``repeat`` in-process runs (``eagc simulate``'s loop), after a
+    warm-up."""
     from eagc.simulate import simulate
     from topology import load_case
 
-    case = load_case("five_bus")
-    simulate(case, "eagc", 1.0)  # warm-up
+    case = load_case(case_name)
+    simulate(case, control, 1.0)  # warm-up
     best = np.inf
     for _ in range(repeat):
         t0 = time.perf_counter()
-        simulate(case, "eagc", duration)
+        simulate(case, control, duration)
         best = min(best, time.perf_counter() - t0)
+    return float(best)
+
+
+def compute_floor(duration: float = 60.0, repeat: int = 3) -> dict:
+    """five_bus E-AGC in process (``eagc simulate``'s loop: the plant and every agent's law,
+    no messages): the best per-tick time of ``repeat`` runs."""
+    best = monolithic("five_bus", "eagc", duration, repeat)
     return {"per_tick_ms": round(1e3 * best / round(duration / 0.02), 3)}
 
 
@@ -322,8 +409,6 @@ def main() -> int:
     ap.add_argument("--ticks", type=int, default=3000)
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
-    from distributed import skeleton  # bench/distributed.py
-
     res: dict = {"machine": {"cpus": os.cpu_count(), "load_average": os.getloadavg()}}
     steps = [("compute", compute_floor),  # first: before this process opens any session
              ("skeleton_lockstep", lambda: skeleton(4, args.ticks)),

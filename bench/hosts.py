@@ -135,7 +135,8 @@ def overhead(repeat: int) -> dict:
     skeleton is measured before every run and after the last (``repeat`` rounds of the
     three placements), and each run's ratio is to the mean of the skeletons either side of
     it; per placement: the best per-tick time and its ratio, and the median ratio."""
-    from distributed import lockstep, skeleton  # bench/distributed.py
+    from distributed import lockstep  # bench/distributed.py
+    from floors import skeleton  # bench/floors.py
 
     placements = (("process_per_agent", ()), ("host_per_area", ("--hosts", "per-area")),
                   ("one_host", ("--hosts", "all")))
@@ -164,8 +165,7 @@ def pattern_floors() -> dict:
     per placement, its pattern with nothing computed, against the skeleton measured before
     and after it; and the in-process computation, per tick. Their sum is about the least a
     tick can take (one host: exactly so, the plant and the host wait for each other)."""
-    from distributed import skeleton  # bench/distributed.py
-    from floors import compute_floor, pattern_floor  # bench/floors.py
+    from floors import compute_floor, pattern_floor, skeleton  # bench/floors.py
 
     out: dict = {"compute_per_tick_ms": compute_floor()["per_tick_ms"]}
     before = skeleton(4, 3000)["per_tick_ms"]
