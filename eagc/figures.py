@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +18,53 @@ def save_figure(fig, path: Path) -> None:
 
 
 ENVELOPE_POINTS = 4000  # a line of more samples is drawn as this many buckets' min and max
+LEGEND_UNITS = 12  # more units than this are drawn as their band, mean and extreme unit
+
+
+def unit_band(y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Across the units (columns) of ``y`` (time x units): the lowest and highest value at
+    each time, their mean, and the unit that strays furthest from the mean at any time
+    (its column). NaN samples (nothing was sent) are left out; a time with none is NaN."""
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: NaN, as wanted
+        lo, hi, mean = np.nanmin(y, axis=1), np.nanmax(y, axis=1), np.nanmean(y, axis=1)
+        stray = np.nan_to_num(np.abs(y - mean[:, None]), nan=-1.0).max(axis=0)
+    return lo, mean, hi, int(np.argmax(stray))
+
+
+def band_envelope(t: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                  buckets: int = ENVELOPE_POINTS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t, lo, hi) to fill for a long band: each of ``buckets`` equal runs of samples as its
+    lowest ``lo`` and highest ``hi``, at the run's first time (as ``envelope``, every
+    extreme kept). Short series come back as they are."""
+    n = len(t)
+    if n <= 2 * buckets:
+        return t, lo, hi
+    m = (n // buckets) * buckets
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN run stays a gap
+        blo = np.nanmin(lo[:m].reshape(buckets, -1), axis=1)
+        bhi = np.nanmax(hi[:m].reshape(buckets, -1), axis=1)
+    return (np.concatenate([t[:m:m // buckets], t[m:]]), np.concatenate([blo, lo[m:]]),
+            np.concatenate([bhi, hi[m:]]))
+
+
+def draw_units(axis, t: np.ndarray, y: np.ndarray, labels: list[str], what: str = "units"
+               ) -> None:
+    """One line per unit (column of ``y``), labelled; more than LEGEND_UNITS of them as
+    their band (lowest to highest), their mean and the unit that strays furthest, so that a
+    2000-bus case's 432 units make a readable figure with a legend of three entries. Long
+    series are drawn as their envelope."""
+    if y.shape[1] <= LEGEND_UNITS:
+        for i, label in enumerate(labels):
+            axis.plot(*envelope(t, y[:, i]), lw=0.8, label=label)
+        return
+    lo, mean, hi, far = unit_band(y)
+    axis.fill_between(*band_envelope(t, lo, hi), color="tab:blue", alpha=0.25, lw=0,
+                      label=f"{y.shape[1]} {what}: lowest to highest")
+    axis.plot(*envelope(t, mean), color="tab:blue", lw=1.0, label="their mean")
+    axis.plot(*envelope(t, y[:, far]), color="tab:red", lw=0.8,
+              label=f"{labels[far]}: furthest from the mean")
 
 
 def envelope(t: np.ndarray, y: np.ndarray, buckets: int = ENVELOPE_POINTS
@@ -60,14 +108,13 @@ def plot_run(traj: dict[str, np.ndarray], path: Path, *, title: str, f_base_hz: 
     def line(axis, y, *fmt, **kw):  # a long run is drawn as its envelope
         axis.plot(*envelope(t, y), *fmt, **kw)
 
-    for i, g in enumerate(gen_ids):
-        line(ax[0, 0], (traj["omega"][:, i] - 1) * f_base_hz * 1e3, lw=0.8, label=f"{g}")
-        line(ax[1, 1], traj["v_cmd"][:, i] * s_base_mva, lw=0.8, label=f"{g}")
+    units = [f"{g}" for g in gen_ids]
+    draw_units(ax[0, 0], t, (traj["omega"] - 1) * f_base_hz * 1e3, units)
+    draw_units(ax[1, 1], t, traj["v_cmd"] * s_base_mva, units)
     tie0 = traj["tie_export"][0]
-    for a, aid in enumerate(area_ids):
-        line(ax[0, 1], (traj["tie_export"][:, a] - tie0[a]) * s_base_mva, lw=0.8,
-             label=f"area {aid}")
-        line(ax[1, 0], traj["z_r"][:, a], lw=0.8, label=f"z_r area {aid}")
+    draw_units(ax[0, 1], t, (traj["tie_export"] - tie0) * s_base_mva,
+               [f"area {aid}" for aid in area_ids], "areas")
+    draw_units(ax[1, 0], t, traj["z_r"], [f"z_r area {aid}" for aid in area_ids], "areas")
     line(ax[1, 0], traj["z_s"], "k", lw=1.0, label="z_s")
     ax[0, 0].set_ylabel("frequency deviation (mHz)")
     ax[0, 1].set_ylabel("tie-line export deviation (MW)")
@@ -91,6 +138,12 @@ def plot_run(traj: dict[str, np.ndarray], path: Path, *, title: str, f_base_hz: 
     return path
 
 
+def unit_labels(case) -> list[str]:
+    """Each generator's legend label: its id and its area's."""
+    return [f"{g} (area {case.areas.ids[case.gens.area[i]]})"
+            for i, g in enumerate(case.gens.ids)]
+
+
 def plot_comparison(runs: dict[str, dict[str, np.ndarray]], path: Path, *, case) -> Path:
     """Generator frequencies under each controller side by side (the paper's Figs. 2-3)."""
     import matplotlib
@@ -102,10 +155,7 @@ def plot_comparison(runs: dict[str, dict[str, np.ndarray]], path: Path, *, case)
               "eagc": "(c) E-AGC"}
     fig, axes = plt.subplots(1, len(runs), figsize=(5 * len(runs), 4), sharey=True)
     for ax, (ctl, tr) in zip(np.atleast_1d(axes), runs.items(), strict=True):
-        for i, g in enumerate(case.gens.ids):
-            area = case.areas.ids[case.gens.area[i]]
-            ax.plot(tr["t"], (tr["omega"][:, i] - 1) * case.f_base_hz * 1e3, lw=0.8,
-                    label=f"{g} (area {area})")
+        draw_units(ax, tr["t"], (tr["omega"] - 1) * case.f_base_hz * 1e3, unit_labels(case))
         ax.set_title(titles.get(ctl, ctl))
         ax.set_xlabel("time (s)")
         ax.grid(alpha=0.3)
@@ -126,9 +176,7 @@ def plot_frequency(tr: dict[str, np.ndarray], path: Path, *, case, title: str) -
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4))
-    for i, g in enumerate(case.gens.ids):
-        area = case.areas.ids[case.gens.area[i]]
-        ax.plot(tr["t"], 1.0 + (tr["omega"][:, i] - 1.0), lw=0.8, label=f"{g} (area {area})")
+    draw_units(ax, tr["t"], 1.0 + (tr["omega"] - 1.0), unit_labels(case))
     ax.set_xlabel("time (s)")
     ax.set_ylabel("frequency (pu)")
     ax.ticklabel_format(axis="y", useOffset=False)
