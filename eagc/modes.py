@@ -15,6 +15,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.linalg as la
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from eagc.controllers import CONTROL_MODES, ControllerSet, build_controllers
 from plant_sim.measure import area_measurements
@@ -27,6 +29,11 @@ from topology.load import with_control_mode
 ZERO_TOL = 1e-6  # |lambda| below this (1/s) counts as a zero eigenvalue
 # |damping ratio| below this counts as undamped (round-off of a purely imaginary pair)
 UNDAMPED_DAMPING = 1e-9
+DENSE_STATES = 3000  # closed loops up to this size: every mode (LAPACK, about 15 s at 3 000)
+BAND_SHIFT_HZ = 1.0  # above it: shift-invert Arnoldi at a shift every this many Hz...
+BAND_SHIFT_OFFSET = 0.1  # 1/s: the shifts' real part
+BAND_MODES_PER_SHIFT = 40  # ...each giving the modes nearest to it, at least this many,
+BAND_MODES_MAX = 80  # and more, up to this many (ACTIVSg2000: 2 s at 80, 11 s at 160)
 
 
 @dataclass(frozen=True)
@@ -34,6 +41,16 @@ class Modes:
     eigenvalues: np.ndarray
     participation: np.ndarray  # (n_states, n_modes), columns sum to 1
     state_names: list[str]
+    complete: bool = True  # every mode (False: a large system's band, ``band_modes``)
+    shifts: np.ndarray | None = None  # a large system's (band_modes): its shifts (1/s)
+    reaches: np.ndarray | None = None  # and how far from each (1/s) every mode is found
+
+    def within_reach(self, x: complex) -> bool:
+        """Whether the analysis holds every mode at x (always, when it has every mode)."""
+        if self.shifts is None or self.reaches is None:
+            return True
+        return bool(np.any(np.abs(self.shifts - x) <= self.reaches)
+                    or np.any(np.abs(self.shifts - np.conj(x)) <= self.reaches))
 
     @property
     def freq_hz(self) -> np.ndarray:
@@ -133,22 +150,20 @@ def _controller(case: Case, plant: Plant, ctl: ControllerSet, control: str
     return n_local + n_sec, names, ctrl
 
 
-def closed_loop_matrix(case: Case, control: str) -> tuple[np.ndarray, list[str]]:
-    """State matrix of the linearised closed loop at the initial equilibrium, and state names.
-
-    Governor limits are free at the operating point; deadbands are opened (linearised by
-    their slope outside the band, docs/formulation.md)."""
+def _linearised(case: Case, control: str):
+    """The closed loop's pieces at the initial equilibrium: the plant's sparse Jacobian
+    (n, n), its input matrix (n, gens), the controls' and the controller states'
+    sensitivities du (gens, n + nc) and dc (nc, n + nc), the plant and the state names."""
     case = without_deadbands(with_control_mode(case, control))
     plant, x0 = build_plant(case)
     ctl = build_controllers(case, plant, x0)
     nc, cnames, ctrl = _controller(case, plant, ctl, control)
     n = plant.n
     ones_l, ones_r = np.ones(case.loads.n), np.ones(case.res.n)
-    Jx = jacobian(plant, x0, ones_l, ones_r).toarray()
+    Jx = jacobian(plant, x0, ones_l, ones_r)
     c0 = np.zeros(nc)
     # controller sensitivities by central differences (its outputs are O(1) and smooth)
     xi0 = np.concatenate([x0, c0])
-    u0, _ = ctrl(x0, c0)
     du = np.zeros((case.gens.n, n + nc))
     dc = np.zeros((nc, n + nc))
     for k in range(n + nc):
@@ -160,16 +175,57 @@ def closed_loop_matrix(case: Case, control: str) -> tuple[np.ndarray, list[str]]
         um, cm = ctrl(xm[:n], xm[n:])
         du[:, k] = (up - um) / (2 * h)
         dc[:, k] = (cp - cm) / (2 * h)
-    A = np.zeros((n + nc, n + nc))
-    A[:n, :n] = Jx
-    A[:n, :] += input_matrix(plant.gov, plant.lay) @ du
-    A[n:, :] = dc
-    del u0
     names = plant.lay.state_names(case) + cnames
-    if is_phasor(case):  # the network's states are algebraic: eliminated (Schur complement)
+    return Jx, input_matrix(plant.gov, plant.lay), du, dc, plant, names
+
+
+def closed_loop_matrix(case: Case, control: str) -> tuple[np.ndarray, list[str]]:
+    """State matrix of the linearised closed loop at the initial equilibrium, and state names.
+
+    Governor limits are free at the operating point; deadbands are opened (linearised by
+    their slope outside the band, docs/formulation.md). The phasor network's algebraic
+    states are eliminated (Schur complement)."""
+    return _dense(_linearised(case, control))
+
+
+def closed_loop_descriptor(case: Case, control: str
+                           ) -> tuple[sp.csc_matrix, np.ndarray, list[str]]:
+    """The same closed loop as a sparse descriptor system E x' = A x: A (N, N), the diagonal
+    of E (0 on the phasor network's algebraic states, else 1) and every state's name; for
+    closed loops too large for a dense matrix (ACTIVSg2000: 15 700 states)."""
+    return _descriptor(_linearised(case, control))
+
+
+def _dense(lin) -> tuple[np.ndarray, list[str]]:
+    Jx, B, du, dc, plant, names = lin
+    n = plant.n
+    A = np.zeros((n + len(dc), n + len(dc)))
+    A[:n, :n] = Jx.toarray()
+    A[:n, :] += B @ du
+    A[n:, :] = dc
+    if is_phasor(plant.case):  # the network's states are algebraic: eliminated
         A, keep = reduce(A, algebraic_states(plant.lay))
         names = [names[k] for k in keep]
     return A, names
+
+
+def _descriptor(lin) -> tuple[sp.csc_matrix, np.ndarray, list[str]]:
+    Jx, B, du, dc, plant, names = lin
+    n, nc = plant.n, len(dc)
+    coupled = sp.csr_matrix(B) @ sp.csr_matrix(du)  # exact zeros of du stay out
+    A = sp.vstack([sp.hstack([Jx, sp.csr_matrix((n, nc))]) + coupled,
+                   sp.csr_matrix(dc)]).tocsc()
+    mass = np.ones(n + nc)
+    if is_phasor(plant.case):
+        mass[algebraic_states(plant.lay)] = 0.0
+    return A, mass, names
+
+
+def _size(lin) -> int:
+    """States of the dense (reduced) closed-loop matrix."""
+    _, _, _, dc, plant, _ = lin
+    algebraic = len(algebraic_states(plant.lay)) if is_phasor(plant.case) else 0
+    return plant.n - algebraic + len(dc)
 
 
 def without_deadbands(case: Case) -> Case:
@@ -179,11 +235,93 @@ def without_deadbands(case: Case) -> Case:
     return replace(case, gens=replace(case.gens, units=units))
 
 
-def modes(case: Case, control: str) -> Modes:
-    """Eigen-analysis of the closed loop under ``control``."""
-    A, names = closed_loop_matrix(case, control)
+def modes(case: Case, control: str, *, max_hz: float = 10.0,
+          dense_states: int | None = None, progress=None) -> Modes:
+    """Eigen-analysis of the closed loop under ``control``: every mode when the closed loop
+    has at most ``dense_states`` (default DENSE_STATES) states, and twice that before the
+    phasor network's are eliminated (LAPACK); above, the modes
+    from 0 to ``max_hz`` found by shift-invert Arnoldi on the sparse descriptor system
+    (``band_modes``)."""
+    lin = _linearised(case, control)
+    limit = DENSE_STATES if dense_states is None else dense_states
+    # the dense path builds the whole matrix before the phasor network is eliminated
+    if _size(lin) > limit or lin[4].n + len(lin[3]) > 2 * limit:
+        return band_modes(*_descriptor(lin), max_hz, progress)
+    A, names = _dense(lin)
     w, vl, vr = la.eig(A, left=True, right=True)
     part = np.abs(vl.conj() * vr)
     part = part / np.maximum(part.sum(axis=0, keepdims=True), 1e-300)
     order = np.lexsort((np.abs(w.imag), -w.real))
     return Modes(w[order], part[:, order], names)
+
+
+def band_modes(A: sp.spmatrix, mass: np.ndarray, names: list[str], max_hz: float,
+               progress: Callable[[int, int, float, int], None] | None = None) -> Modes:
+    """The modes of E x' = A x (E = diag(mass)) near the imaginary axis from 0 to
+    ``max_hz``, by shift-invert Arnoldi at shifts s_i = -0.1 + j 2 pi f_i, f_i every
+    BAND_SHIFT_HZ: at each, the eigenvalues nearest to it (ARPACK on (A - s_i E)^-1 E, one
+    sparse LU), at least BAND_MODES_PER_SHIFT and more, up to BAND_MODES_MAX, until they
+    reach one spacing (2 pi BAND_SHIFT_HZ 1/s) from it; every mode nearer than the farthest
+    found is every mode there (``Modes.reaches``). Each eigenvalue is kept from the first
+    shift that reaches it (repeated eigenvalues of identical units stay, none is counted
+    twice), with its conjugate. The transposed problem at the same shift gives the left eigenvectors: the
+    participation factors, and each eigenvalue as the two-sided Rayleigh quotient
+    w^H A v / w^H E v (accurate to the square of the vectors' error). Algebraic states
+    (mass 0) carry no participation and are left out. ``progress(i, n, f_hz, found)`` after
+    each shift."""
+    N = A.shape[0]
+    E = sp.diags(mass).tocsc()
+    keep = np.flatnonzero(mass != 0)
+    span = max(max_hz, BAND_SHIFT_HZ)
+    # just left of the axis: a zero eigenvalue (an angle reference) would make s = 0 singular
+    freqs = np.linspace(0.0, span, int(np.ceil(span / BAND_SHIFT_HZ)) + 1)
+    shifts = -BAND_SHIFT_OFFSET + 2j * np.pi * freqs
+    wanted = 2 * np.pi * BAND_SHIFT_HZ  # 1/s: the spacing, so that the discs cover the band
+    found: list[complex] = []
+    parts: list[np.ndarray] = []
+    reaches = np.zeros(len(shifts))
+    start = np.random.default_rng(0).standard_normal(N) + 0j
+    for i, sigma in enumerate(shifts):
+        lu = spla.splu((A - sigma * E).astype(complex).tocsc())
+        right = spla.LinearOperator((N, N), matvec=lambda x, lu=lu: lu.solve(E @ x),
+                                    dtype=complex)
+        left = spla.LinearOperator((N, N), matvec=lambda x, lu=lu: lu.solve(E @ x, trans="H"),
+                                   dtype=complex)
+        k = min(BAND_MODES_PER_SHIFT, N - 2)
+        while True:
+            nu, V = spla.eigs(right, k=k, which="LM", v0=start, tol=1e-8)
+            finite = np.abs(nu) > 1e-9 * np.abs(nu).max()  # nu -> 0: E's infinite ones
+            # every eigenvalue nearer than the k-th found is found (ARPACK: largest |nu|)
+            reaches[i] = np.abs(1.0 / nu).max() if finite.all() else np.inf
+            if reaches[i] >= wanted or k >= min(BAND_MODES_MAX, N - 2):
+                break
+            k = min(2 * k, BAND_MODES_MAX, N - 2)
+        nu_l, W = spla.eigs(left, k=k, which="LM", v0=start, tol=1e-8)
+        lam_l = sigma + 1.0 / np.where(np.abs(nu_l) > 0, nu_l, 1.0).conj()
+        # the k-th is the farthest found: the modes strictly nearer are every mode there is
+        reaches[i] *= 1 - 1e-9
+        for j in np.flatnonzero(finite):
+            x0 = sigma + 1.0 / nu[j]
+            if (x0.imag < -1e-9 * max(1.0, abs(x0)) or abs(x0 - sigma) > reaches[i]
+                    or np.any(np.abs(shifts[:i] - x0) <= reaches[:i])):
+                continue  # a lower-half-plane conjugate, beyond reach, or an earlier shift's
+            m = int(np.argmin(np.abs(lam_l - x0)))
+            v, wl = V[:, j], W[:, m]
+            scale = wl.conj() @ (E @ v)
+            if abs(scale) < 1e-12 * np.linalg.norm(wl) * np.linalg.norm(v):
+                continue  # no left vector of the same eigenvalue: not a finite mode
+            x = complex((wl.conj() @ (A @ v)) / scale)
+            p = np.abs(wl[keep].conj() * v[keep])
+            p = p / max(p.sum(), 1e-300)
+            found.append(x)
+            parts.append(p)
+            if abs(x.imag) > 1e-9 * max(1.0, abs(x)):  # its conjugate is a mode too
+                found.append(x.conjugate())
+                parts.append(p)
+        if progress is not None:
+            progress(i + 1, len(shifts), float(freqs[i]), len(found))
+    w = np.array(found)
+    part = np.array(parts).T if parts else np.zeros((len(keep), 0))
+    order = np.lexsort((np.abs(w.imag), -w.real))
+    return Modes(w[order], part[:, order], [names[i] for i in keep], complete=False,
+                 shifts=shifts, reaches=reaches)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 import numpy as np
 
@@ -22,7 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="every eigenvalue as JSON")
     p.add_argument("--all", action="store_true",
                    help="list every mode (default: modes below --max-hz, no fast network modes)")
-    p.add_argument("--max-hz", type=float, default=10.0)
+    p.add_argument("--max-hz", type=float, default=10.0,
+                   help="list modes up to this frequency (Hz); a closed loop of more than "
+                        "3 000 states is searched over 0 to this band only")
     p.add_argument("--top", type=int, default=3, help="participating states shown per mode")
     p.add_argument("--network", choices=("dynamic", "phasor"), default=None,
                    help="network model, overriding the case's [control] network "
@@ -35,9 +38,13 @@ def main(args: argparse.Namespace) -> int:
         from plant_sim.phasor import with_network
 
         case = with_network(case, args.network)
-    from eagc.modes import UNDAMPED_DAMPING, ZERO_TOL, modes
+    from eagc.modes import BAND_SHIFT_HZ, UNDAMPED_DAMPING, ZERO_TOL, modes
 
-    m = modes(case, args.control)
+    def progress(i: int, n: int, f_hz: float, found: int) -> None:  # a large closed loop's
+        print(f"eagc modes: shift {i}/{n} ({f_hz:g} Hz): {found} modes so far",
+              file=sys.stderr, flush=True)
+
+    m = modes(case, args.control, max_hz=args.max_hz, progress=progress)
     ev = m.eigenvalues
     rows = []
     for k in range(len(ev)):
@@ -52,14 +59,22 @@ def main(args: argparse.Namespace) -> int:
         })
     if args.json:
         print(json.dumps({"case": case.name, "control": args.control,
-                          "zero_eigenvalues": m.zero_count(), "n_states": len(ev),
+                          "zero_eigenvalues": m.zero_count(), "n_states": len(m.state_names),
+                          "every_mode": m.complete, "modes_found": len(ev),
                           "max_real_nonzero": float(np.max(ev.real[np.abs(ev) >= ZERO_TOL])),
                           "modes": rows}, indent=1))
         return 0
     shown = [r for r in rows if args.all or (r["freq_hz"] <= args.max_hz and abs(r["real"]) < 50)]
     undamped = [r for r in rows if r["undamped"]]
-    print(f"{case.name}, {args.control}: {len(ev)} states, {m.zero_count()} zero eigenvalue(s), "
-          f"slowest nonzero real part {real_text(np.max(ev.real[np.abs(ev) >= ZERO_TOL]))} 1/s")
+    print(f"{case.name}, {args.control}: {len(m.state_names)} states, {m.zero_count()} zero "
+          f"eigenvalue(s), slowest nonzero real part "
+          f"{real_text(np.max(ev.real[np.abs(ev) >= ZERO_TOL]))} 1/s")
+    if not m.complete:
+        reach = m.reaches[np.isfinite(m.reaches)]
+        within = (f"{reach.min():.2f}-{reach.max():.2f} 1/s" if len(reach) else "any distance")
+        print(f"a large closed loop: the {len(ev)} modes within {within} of shifts every "
+              f"{BAND_SHIFT_HZ:g} Hz over 0-{args.max_hz:g} Hz (shift-invert Arnoldi on the "
+              "sparse system), not every mode")
     if undamped:
         freqs = ", ".join(f"{r['freq_hz']:.3f}" for r in undamped[:5])
         hidden = sum(r not in shown for r in undamped)
