@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +51,16 @@ def main(args: argparse.Namespace) -> int:
             for c, r in runs.items()]
     figs.append(plot_comparison({c: r.run.traj for c, r in runs.items()}, out / "comparison.png",
                                 case=case))
-    figs.append(plot_modes({c: modes(case, c) for c in runs}, out / "modes.png", case=case))
+
+    def progress(control: str):  # a large closed loop's modes take minutes: say where they are
+        def say(i: int, n: int, f_hz: float, found: int) -> None:
+            if not args.quiet:
+                print(f"eagc demo: {control} modes, shift {i}/{n} ({f_hz:g} Hz): {found} so far",
+                      file=sys.stderr, flush=True)
+        return say
+
+    figs.append(plot_modes({c: modes(case, c, max_hz=5.0, progress=progress(c)) for c in runs},
+                           out / "modes.png", case=case))
     rows = {c: r.table for c, r in runs.items()}
     table = markdown_table(case, rows)
     (out / "comparison.md").write_text(table)
