@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg as la
@@ -150,10 +151,25 @@ def _controller(case: Case, plant: Plant, ctl: ControllerSet, control: str
     return n_local + n_sec, names, ctrl
 
 
-def _linearised(case: Case, control: str):
-    """The closed loop's pieces at the initial equilibrium: the plant's sparse Jacobian
-    (n, n), its input matrix (n, gens), the controls' and the controller states'
-    sensitivities du (gens, n + nc) and dc (nc, n + nc), the plant and the state names."""
+class Linearised(NamedTuple):
+    """The closed loop's pieces at the initial equilibrium."""
+
+    jacobian: sp.csr_matrix  # the plant's d(rhs)/dx (n, n)
+    inputs: sp.csr_matrix  # its d(rhs)/du (n, gens)
+    du: np.ndarray  # the controls' sensitivities (gens, n + nc)
+    dc: np.ndarray  # the controller states' derivatives' sensitivities (nc, n + nc)
+    plant: Plant
+    names: list[str]  # every state's, the plant's then the controllers'
+
+    @property
+    def size(self) -> int:
+        """States of the dense (reduced) closed-loop matrix."""
+        algebraic = len(algebraic_states(self.plant.lay)) if is_phasor(self.plant.case) else 0
+        return self.plant.n - algebraic + len(self.dc)
+
+
+def _linearised(case: Case, control: str) -> Linearised:
+    """The closed loop's pieces (``Linearised``) at the initial equilibrium of ``case``."""
     case = without_deadbands(with_control_mode(case, control))
     plant, x0 = build_plant(case)
     ctl = build_controllers(case, plant, x0)
@@ -176,7 +192,7 @@ def _linearised(case: Case, control: str):
         du[:, k] = (up - um) / (2 * h)
         dc[:, k] = (cp - cm) / (2 * h)
     names = plant.lay.state_names(case) + cnames
-    return Jx, input_matrix(plant.gov, plant.lay), du, dc, plant, names
+    return Linearised(Jx, input_matrix(plant.gov, plant.lay), du, dc, plant, names)
 
 
 def closed_loop_matrix(case: Case, control: str) -> tuple[np.ndarray, list[str]]:
@@ -196,7 +212,7 @@ def closed_loop_descriptor(case: Case, control: str
     return _descriptor(_linearised(case, control))
 
 
-def _dense(lin) -> tuple[np.ndarray, list[str]]:
+def _dense(lin: Linearised) -> tuple[np.ndarray, list[str]]:
     Jx, B, du, dc, plant, names = lin
     n = plant.n
     A = np.zeros((n + len(dc), n + len(dc)))
@@ -209,7 +225,7 @@ def _dense(lin) -> tuple[np.ndarray, list[str]]:
     return A, names
 
 
-def _descriptor(lin) -> tuple[sp.csc_matrix, np.ndarray, list[str]]:
+def _descriptor(lin: Linearised) -> tuple[sp.csc_matrix, np.ndarray, list[str]]:
     Jx, B, du, dc, plant, names = lin
     n, nc = plant.n, len(dc)
     coupled = sp.csr_matrix(B) @ sp.csr_matrix(du)  # exact zeros of du stay out
@@ -221,13 +237,6 @@ def _descriptor(lin) -> tuple[sp.csc_matrix, np.ndarray, list[str]]:
     return A, mass, names
 
 
-def _size(lin) -> int:
-    """States of the dense (reduced) closed-loop matrix."""
-    _, _, _, dc, plant, _ = lin
-    algebraic = len(algebraic_states(plant.lay)) if is_phasor(plant.case) else 0
-    return plant.n - algebraic + len(dc)
-
-
 def without_deadbands(case: Case) -> Case:
     """``case`` with every governor deadband set to zero: the small-signal model of a
     disturbance that has taken the speed out of the band (both forms have slope 1 there)."""
@@ -236,16 +245,17 @@ def without_deadbands(case: Case) -> Case:
 
 
 def modes(case: Case, control: str, *, max_hz: float = 10.0,
-          dense_states: int | None = None, progress=None) -> Modes:
+          dense_states: int | None = None,
+          progress: Callable[[int, int, float, int], None] | None = None) -> Modes:
     """Eigen-analysis of the closed loop under ``control``: every mode when the closed loop
     has at most ``dense_states`` (default DENSE_STATES) states, and twice that before the
-    phasor network's are eliminated (LAPACK); above, the modes
-    from 0 to ``max_hz`` found by shift-invert Arnoldi on the sparse descriptor system
-    (``band_modes``)."""
+    phasor network's are eliminated (LAPACK); above, the modes from 0 to ``max_hz`` found
+    by shift-invert Arnoldi on the sparse descriptor system (``band_modes``, which calls
+    ``progress`` after each shift)."""
     lin = _linearised(case, control)
     limit = DENSE_STATES if dense_states is None else dense_states
     # the dense path builds the whole matrix before the phasor network is eliminated
-    if _size(lin) > limit or lin[4].n + len(lin[3]) > 2 * limit:
+    if lin.size > limit or len(lin.names) > 2 * limit:
         return band_modes(*_descriptor(lin), max_hz, progress)
     A, names = _dense(lin)
     w, vl, vr = la.eig(A, left=True, right=True)
