@@ -6,13 +6,16 @@ was killed.
 from __future__ import annotations
 
 import json
+import mmap
 import struct
 import tomllib
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
@@ -177,18 +180,106 @@ def open_recording(path: Path) -> Recording:
 
 def iter_messages(path: Path) -> Iterator[tuple[str, bytes, int, int, int]]:
     """(key, payload, log_time, publish_time, sequence) of every message, in the order it
-    was recorded (the recorder writes as messages arrive: log-time order)."""
+    was recorded (the recorder writes as messages arrive: log-time order): the order of the
+    file's records, as the ``mcap`` library's reader gives them (``scan_messages``)."""
     path = Path(path)
     _check_file(path)
     try:
-        with open(path, "rb") as fh:
-            reader = make_reader(fh)
-            for _, channel, message in reader.iter_messages(log_time_order=False):
-                yield (channel.topic, message.data, message.log_time, message.publish_time,
-                       message.sequence)
-    except (McapError, EOFError, ValueError, OSError, struct.error) as exc:
+        with open(path, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as buf:
+            yield from scan_messages(buf)
+    except (McapError, EOFError, ValueError, OSError, struct.error, zstandard.ZstdError,
+            RuntimeError) as exc:
         raise RecordingError(f"{path}: truncated or corrupt MCAP ({type(exc).__name__}: {exc}); "
                              "try 'eagc recover'") from None
+
+
+_RECORD = struct.Struct("<BQ")  # opcode, record length
+_MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_CHUNK = struct.Struct("<QQQI")  # message start and end time, uncompressed size and CRC
+_U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
+_OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_DATA_END = 0x04, 0x05, 0x06, 0x0F
+
+
+def scan_messages(buf) -> Iterator[tuple[str, bytes, int, int, int]]:
+    """The messages of an MCAP file's data section (``buf``: its bytes, from the magic) in
+    record order, inside chunks (none, zstd or lz4 compressed; a chunk's CRC is checked when
+    it has one) and outside them: what the ``mcap`` library reads, at about 1 us a message
+    instead of 16 (a 60 s ACTIVSg2000 recording holds 3.1 M). ValueError names what is
+    wrong with a damaged file."""
+    if bytes(buf[:len(MAGIC)]) != MAGIC:
+        raise ValueError("bad magic bytes")
+    topics: dict[int, str] = {}
+    for op, body, end in _records(buf, len(MAGIC), len(buf)):
+        if op == _OP_MESSAGE:
+            yield _message(buf, body, end, topics)
+        elif op == _OP_CHANNEL:
+            _channel(buf, body, topics)
+        elif op == _OP_CHUNK:
+            chunk = _chunk_records(buf, body, end)
+            for cop, cbody, cend in _records(chunk, 0, len(chunk)):
+                if cop == _OP_MESSAGE:
+                    yield _message(chunk, cbody, cend, topics)
+                elif cop == _OP_CHANNEL:
+                    _channel(chunk, cbody, topics)
+        elif op == _OP_DATA_END:
+            return
+    raise ValueError("no data end record (the file ends early)")
+
+
+def _records(buf, pos: int, stop: int) -> Iterator[tuple[int, int, int]]:
+    """(opcode, start of the body, end of the body) of each record from ``pos`` to ``stop``."""
+    while pos < stop:
+        op, length = _RECORD.unpack_from(buf, pos)
+        body = pos + _RECORD.size
+        pos = body + length
+        if pos > stop:
+            raise ValueError(f"a record (opcode {op:#04x}) runs past the end of its data")
+        yield op, body, pos
+
+
+def _message(buf, body: int, end: int, topics: dict[int, str]
+             ) -> tuple[str, bytes, int, int, int]:
+    channel, seq, log_time, publish_time = _MESSAGE.unpack_from(buf, body)
+    topic = topics.get(channel)
+    if topic is None:
+        raise ValueError(f"a message on channel {channel}, which no channel record declares")
+    return topic, bytes(buf[body + _MESSAGE.size:end]), log_time, publish_time, seq
+
+
+def _channel(buf, body: int, topics: dict[int, str]) -> None:
+    """Note a channel record's id and topic (its schema, encoding and metadata follow)."""
+    (channel,) = _U16.unpack_from(buf, body)
+    (n,) = _U32.unpack_from(buf, body + 4)  # after the schema id
+    topics[channel] = bytes(buf[body + 8:body + 8 + n]).decode()
+
+
+def _chunk_records(buf, body: int, end: int) -> bytes:
+    """A chunk record's records, decompressed and checked against its CRC."""
+    _, _, size, crc = _CHUNK.unpack_from(buf, body)
+    at = body + _CHUNK.size
+    (n,) = _U32.unpack_from(buf, at)
+    compression = bytes(buf[at + 4:at + 4 + n]).decode()
+    at += 4 + n
+    (length,) = _U64.unpack_from(buf, at)
+    at += 8
+    if at + length > end:
+        raise ValueError("a chunk's records run past the chunk")
+    data = buf[at:at + length]
+    if compression == "zstd":
+        records = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    elif compression == "lz4":
+        import lz4.frame
+
+        records = lz4.frame.decompress(bytes(data))
+    elif compression == "":
+        records = bytes(data)
+    else:
+        raise ValueError(f"a chunk compressed with {compression!r}")
+    if len(records) != size:
+        raise ValueError(f"a chunk of {len(records)} bytes where its record says {size}")
+    if crc and zlib.crc32(records) != crc:
+        raise ValueError("a chunk whose CRC does not match its records")
+    return records
 
 
 def recover(src: Path, dst: Path) -> dict[str, int]:
