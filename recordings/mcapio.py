@@ -203,9 +203,9 @@ _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_DATA_END = 0x04, 0x05, 0x06, 0x0F
 def scan_messages(buf) -> Iterator[tuple[str, bytes, int, int, int]]:
     """The messages of an MCAP file's data section (``buf``: its bytes, from the magic) in
     record order, inside chunks (none, zstd or lz4 compressed; a chunk's CRC is checked when
-    it has one) and outside them: what the ``mcap`` library reads, at about 1 us a message
-    instead of 16 (a 60 s ACTIVSg2000 recording holds 3.1 M). ValueError names what is
-    wrong with a damaged file."""
+    it has one) and outside them: what the ``mcap`` library reads, at about 1.3 us a
+    message instead of 6.6 (a 60 s ACTIVSg2000 recording holds 3.1 M). ValueError names
+    what is wrong with a damaged file."""
     if bytes(buf[:len(MAGIC)]) != MAGIC:
         raise ValueError("bad magic bytes")
     topics: dict[int, str] = {}
