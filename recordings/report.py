@@ -47,6 +47,16 @@ def load_run(path: Path, case: Case | None = None) -> LoadedRun:
     return LoadedRun(rec, case, msgs, trajectories(case, decoded), decoded)
 
 
+def load_trajectories(path: Path) -> tuple[Recording, Case, dict[str, np.ndarray]]:
+    """The recording's summary, its case and the per-tick arrays, each message decoded as it
+    is read and none held (what a figure needs; ``load_run`` keeps them all for the
+    metrics and ``verify``: 3.4 GB for a 60 s ACTIVSg2000 recording)."""
+    rec = open_recording(Path(path))
+    case = attached_case(rec)
+    check_case_matches(rec, case)
+    return rec, case, trajectories(case, ((k, d) for k, d, *_ in iter_messages(Path(path))))
+
+
 def attached_case(rec: Recording) -> Case:
     """``case_from_recording``, with an unreadable description (metadata that is not JSON,
     an attachment that is not UTF-8 TOML) as a RecordingError naming the file."""

@@ -13,6 +13,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap.records import Message as McapMessage
@@ -62,6 +63,19 @@ def test_recording_is_complete_and_self_describing(lockstep_run):
     schema_names = {s.name for s in rec.schemas.values()}
     assert {"eagc.meas", "eagc.u", "eagc.zc", "eagc.zr", "eagc.us"} <= schema_names
     assert all(c.message_encoding == "msgpack" for c in rec.channels.values())
+
+
+def test_streamed_trajectories_equal_the_loaded_runs(lockstep_run):
+    from recordings.report import load_run, load_trajectories
+
+    path = lockstep_run / "run.mcap"
+    run = load_run(path)
+    rec, case, traj = load_trajectories(path)
+    assert case.name == run.case.name and rec.message_count == run.rec.message_count
+    assert traj.keys() == run.traj.keys()
+    for name, arr in run.traj.items():
+        assert np.array_equal(traj[name], arr, equal_nan=True), name
+    assert len(traj["t"]) == 501 and np.isfinite(traj["omega"]).all()
 
 
 def test_report_json_equals_summary(lockstep_run):
