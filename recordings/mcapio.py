@@ -17,13 +17,14 @@ from typing import Any
 
 import zstandard
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from recordings.errors import RecordingError
-from recordings.mcapwrite import ChunkedWriter, MessageRows
+from recordings.mcapwrite import MAGIC, ChunkedWriter, MessageRows
 from wire.protocol import (
     BULK_FROM,
     KINDS,
@@ -36,7 +37,6 @@ from wire.protocol import (
 
 PROFILE = "eagc"
 CHUNK_SIZE = 1024 * 1024
-MAGIC = b"\x89MCAP0\r\n"
 
 
 class McapSink:
@@ -197,7 +197,9 @@ _RECORD = struct.Struct("<BQ")  # opcode, record length
 _MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 _CHUNK = struct.Struct("<QQQI")  # message start and end time, uncompressed size and CRC
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
-_OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_DATA_END = 0x04, 0x05, 0x06, 0x0F
+# the library's opcodes as plain ints (compared once per record)
+_OP_CHANNEL, _OP_MESSAGE = int(Opcode.CHANNEL), int(Opcode.MESSAGE)
+_OP_CHUNK, _OP_DATA_END = int(Opcode.CHUNK), int(Opcode.DATA_END)
 
 
 def scan_messages(buf) -> Iterator[tuple[str, bytes, int, int, int]]:
@@ -206,23 +208,29 @@ def scan_messages(buf) -> Iterator[tuple[str, bytes, int, int, int]]:
     it has one) and outside them: what the ``mcap`` library reads, at about 1.3 us a
     message instead of 6.6 (a 60 s ACTIVSg2000 recording holds 3.1 M). ValueError names
     what is wrong with a damaged file."""
+    topics: dict[int, str] = {}
+    for data, op, body, end in _data_records(buf):
+        if op == _OP_MESSAGE:
+            yield _message(data, body, end, topics)
+        elif op == _OP_CHANNEL:
+            _channel(data, body, topics)
+
+
+def _data_records(buf) -> Iterator[tuple[Any, int, int, int]]:
+    """(the bytes it is in, opcode, start and end of its body) of every record of the data
+    section, those inside a chunk in its decompressed records, up to the data end."""
     if bytes(buf[:len(MAGIC)]) != MAGIC:
         raise ValueError("bad magic bytes")
-    topics: dict[int, str] = {}
+    unzstd = zstandard.ZstdDecompressor()
     for op, body, end in _records(buf, len(MAGIC), len(buf)):
-        if op == _OP_MESSAGE:
-            yield _message(buf, body, end, topics)
-        elif op == _OP_CHANNEL:
-            _channel(buf, body, topics)
-        elif op == _OP_CHUNK:
-            chunk = _chunk_records(buf, body, end)
-            for cop, cbody, cend in _records(chunk, 0, len(chunk)):
-                if cop == _OP_MESSAGE:
-                    yield _message(chunk, cbody, cend, topics)
-                elif cop == _OP_CHANNEL:
-                    _channel(chunk, cbody, topics)
+        if op == _OP_CHUNK:
+            chunk = _chunk_records(buf, body, end, unzstd)
+            for inner in _records(chunk, 0, len(chunk)):
+                yield chunk, *inner
         elif op == _OP_DATA_END:
             return
+        else:
+            yield buf, op, body, end
     raise ValueError("no data end record (the file ends early)")
 
 
@@ -253,7 +261,7 @@ def _channel(buf, body: int, topics: dict[int, str]) -> None:
     topics[channel] = bytes(buf[body + 8:body + 8 + n]).decode()
 
 
-def _chunk_records(buf, body: int, end: int) -> bytes:
+def _chunk_records(buf, body: int, end: int, unzstd: zstandard.ZstdDecompressor) -> bytes:
     """A chunk record's records, decompressed and checked against its CRC."""
     _, _, size, crc = _CHUNK.unpack_from(buf, body)
     at = body + _CHUNK.size
@@ -266,7 +274,7 @@ def _chunk_records(buf, body: int, end: int) -> bytes:
         raise ValueError("a chunk's records run past the chunk")
     data = buf[at:at + length]
     if compression == "zstd":
-        records = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+        records = unzstd.decompress(data, max_output_size=size)
     elif compression == "lz4":
         import lz4.frame
 
