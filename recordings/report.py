@@ -31,7 +31,7 @@ class LoadedRun:
 
     @property
     def control(self) -> str:
-        return self.rec.metadata.get("run", {}).get("control", "")
+        return recorded_control(self.rec)
 
     @property
     def duration_s(self) -> float:
@@ -39,9 +39,7 @@ class LoadedRun:
 
 
 def load_run(path: Path, case: Case | None = None) -> LoadedRun:
-    rec = open_recording(Path(path))
-    case = case or attached_case(rec)
-    check_case_matches(rec, case)
+    rec, case = _recording_and_case(path, case)
     msgs = list(iter_messages(Path(path)))
     decoded = [(k, decode_or_none(d)) for k, d, *_ in msgs]
     return LoadedRun(rec, case, msgs, trajectories(case, decoded), decoded)
@@ -51,10 +49,22 @@ def load_trajectories(path: Path) -> tuple[Recording, Case, dict[str, np.ndarray
     """The recording's summary, its case and the per-tick arrays, each message decoded as it
     is read and none held (what a figure needs; ``load_run`` keeps them all for the
     metrics and ``verify``: 3.4 GB for a 60 s ACTIVSg2000 recording)."""
-    rec = open_recording(Path(path))
-    case = attached_case(rec)
-    check_case_matches(rec, case)
+    rec, case = _recording_and_case(path)
     return rec, case, trajectories(case, ((k, d) for k, d, *_ in iter_messages(Path(path))))
+
+
+def _recording_and_case(path: Path, case: Case | None = None) -> tuple[Recording, Case]:
+    """The recording's summary and its case (the one given, or the attached one), checked
+    to match its channels."""
+    rec = open_recording(Path(path))
+    case = case or attached_case(rec)
+    check_case_matches(rec, case)
+    return rec, case
+
+
+def recorded_control(rec: Recording) -> str:
+    """The control mode the run was recorded under ('' if its metadata does not say)."""
+    return rec.metadata.get("run", {}).get("control", "")
 
 
 def attached_case(rec: Recording) -> Case:

@@ -157,12 +157,11 @@ def add_plot_arguments(p: argparse.ArgumentParser) -> None:
 def plot(args: argparse.Namespace) -> int:
     """Frequencies, tie-line deviations, interaction variables and controls (Figs. 2-3 style)."""
     from eagc.figures import plot_run
-    from recordings.report import load_trajectories
+    from recordings.report import load_trajectories, recorded_control
 
     check_output(args.output, args.overwrite, (args.file,), "--output")
     rec, case, traj = load_trajectories(args.file)
-    control = rec.metadata.get("run", {}).get("control", "")
-    plot_run(traj, args.output, title=f"{case.name} — {control}",
+    plot_run(traj, args.output, title=f"{case.name} — {recorded_control(rec)}",
              f_base_hz=case.f_base_hz, s_base_mva=case.s_base_mva, gen_ids=case.gens.ids,
              area_ids=case.areas.ids, faults=case.scenario.faults)
     print(f"wrote {args.output}")
