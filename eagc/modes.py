@@ -10,7 +10,7 @@ by their continuous-time equivalents (the limit of small periods, no saturation)
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 from typing import NamedTuple
 
@@ -35,6 +35,12 @@ BAND_SHIFT_HZ = 1.0  # above it: shift-invert Arnoldi at a shift every this many
 BAND_SHIFT_OFFSET = 0.1  # 1/s: the shifts' real part
 BAND_MODES_PER_SHIFT = 40  # ...each giving the modes nearest to it, at least this many,
 BAND_MODES_MAX = 80  # and more, up to this many (ACTIVSg2000: 2 s at 80, 11 s at 160)
+BAND_MAX_HZ = 100.0  # the widest band searched that way (Hz)
+CLUSTER_TOL = 1e-6  # eigenvalues this near (relative) are one repeated eigenvalue
+
+
+class BandError(ValueError):
+    """A band that ``band_modes`` will not search (the text says why)."""
 
 
 @dataclass(frozen=True)
@@ -237,6 +243,44 @@ def _descriptor(lin: Linearised) -> tuple[sp.csc_matrix, np.ndarray, list[str]]:
     return A, mass, names
 
 
+def _refined(A, E, keep: np.ndarray, lam: np.ndarray, V: np.ndarray, lam_l: np.ndarray,
+             W: np.ndarray, taken: list[int]) -> Iterator[tuple[complex, np.ndarray]]:
+    """Each taken right eigenpair (lam[j], V[:, j]) as (eigenvalue, participation factors
+    over ``keep``), with the left eigenvectors W of the same eigenvalues made dual to the
+    right ones (w_j^H E v_i = 1 if i = j, else 0): a repeated eigenvalue (identical units)
+    has as many left as right vectors, each right one gets its own. The eigenvalue is the
+    two-sided Rayleigh quotient w^H A v / w^H E v, accurate to the square of the vectors'
+    error. A right vector with no left one of its eigenvalue is not a finite mode: left out."""
+    for group in _clusters(lam, taken):
+        x0 = lam[group[0]]
+        left = np.flatnonzero(np.abs(lam_l - x0) <= CLUSTER_TOL * max(1.0, abs(x0)))
+        if len(left) != len(group):
+            left = np.array([int(np.argmin(np.abs(lam_l - lam[j]))) for j in group])
+        Vg, Wg = V[:, group], W[:, left]
+        G = Wg.conj().T @ (E @ Vg)  # (left, right)
+        if np.linalg.cond(G) > 1e12:
+            continue  # no left vectors of these eigenvalues
+        dual = Wg @ np.linalg.inv(G).conj().T  # dual[:, j]^H E Vg[:, i] = delta_ij
+        AV = A @ Vg
+        for c in range(len(group)):
+            v, w = Vg[:, c], dual[:, c]
+            p = np.abs(w[keep].conj() * v[keep])
+            yield complex(w.conj() @ AV[:, c]), p / max(p.sum(), 1e-300)
+
+
+def _clusters(lam: np.ndarray, taken: list[int]) -> list[list[int]]:
+    """The taken indices grouped by equal eigenvalue (within CLUSTER_TOL, relative)."""
+    groups: list[list[int]] = []
+    for j in taken:
+        for g in groups:
+            if abs(lam[g[0]] - lam[j]) <= CLUSTER_TOL * max(1.0, abs(lam[j])):
+                g.append(j)
+                break
+        else:
+            groups.append([j])
+    return groups
+
+
 def without_deadbands(case: Case) -> Case:
     """``case`` with every governor deadband set to zero: the small-signal model of a
     disturbance that has taken the speed out of the band (both forms have slope 1 there)."""
@@ -274,15 +318,19 @@ def band_modes(A: sp.spmatrix, mass: np.ndarray, names: list[str], max_hz: float
     reach one spacing (2 pi BAND_SHIFT_HZ 1/s) from it; every mode nearer than the farthest
     found is every mode there (``Modes.reaches``). Each eigenvalue is kept from the first
     shift that reaches it (repeated eigenvalues of identical units stay, none is counted
-    twice), with its conjugate. The transposed problem at the same shift gives the left eigenvectors: the
-    participation factors, and each eigenvalue as the two-sided Rayleigh quotient
-    w^H A v / w^H E v (accurate to the square of the vectors' error). Algebraic states
-    (mass 0) carry no participation and are left out. ``progress(i, n, f_hz, found)`` after
-    each shift."""
+    twice), with its conjugate. The transposed problem at the same shift gives the left
+    eigenvectors (``_refined``: participation factors, two-sided Rayleigh quotients).
+    Algebraic states (mass 0) carry no participation and are left out.
+    ``progress(i, n, f_hz, found)`` after each shift. A band wider than BAND_MAX_HZ, or not
+    a positive number of Hz, is a BandError (every shift costs seconds on a large system)."""
+    if not 0 < max_hz <= BAND_MAX_HZ:
+        raise BandError(f"a band of 0 to {max_hz:g} Hz: a large closed loop is searched "
+                         f"shift by shift, one every {BAND_SHIFT_HZ:g} Hz, over more than 0 "
+                         f"and at most {BAND_MAX_HZ:g} Hz")
     N = A.shape[0]
     E = sp.diags(mass).tocsc()
     keep = np.flatnonzero(mass != 0)
-    span = max(max_hz, BAND_SHIFT_HZ)
+    span = max(max_hz, BAND_SHIFT_HZ)  # at least two shifts
     # just left of the axis: a zero eigenvalue (an angle reference) would make s = 0 singular
     freqs = np.linspace(0.0, span, int(np.ceil(span / BAND_SHIFT_HZ)) + 1)
     shifts = -BAND_SHIFT_OFFSET + 2j * np.pi * freqs
@@ -310,19 +358,13 @@ def band_modes(A: sp.spmatrix, mass: np.ndarray, names: list[str], max_hz: float
         lam_l = sigma + 1.0 / np.where(np.abs(nu_l) > 0, nu_l, 1.0).conj()
         # the k-th is the farthest found: the modes strictly nearer are every mode there is
         reaches[i] *= 1 - 1e-9
-        for j in np.flatnonzero(finite):
-            x0 = sigma + 1.0 / nu[j]
-            if (x0.imag < -1e-9 * max(1.0, abs(x0)) or abs(x0 - sigma) > reaches[i]
-                    or np.any(np.abs(shifts[:i] - x0) <= reaches[:i])):
-                continue  # a lower-half-plane conjugate, beyond reach, or an earlier shift's
-            m = int(np.argmin(np.abs(lam_l - x0)))
-            v, wl = V[:, j], W[:, m]
-            scale = wl.conj() @ (E @ v)
-            if abs(scale) < 1e-12 * np.linalg.norm(wl) * np.linalg.norm(v):
-                continue  # no left vector of the same eigenvalue: not a finite mode
-            x = complex((wl.conj() @ (A @ v)) / scale)
-            p = np.abs(wl[keep].conj() * v[keep])
-            p = p / max(p.sum(), 1e-300)
+        lam = sigma + 1.0 / np.where(finite, nu, 1.0)
+        taken = [j for j in np.flatnonzero(finite)
+                 if not (lam[j].imag < -1e-9 * max(1.0, abs(lam[j]))
+                         or abs(lam[j] - sigma) > reaches[i]
+                         or np.any(np.abs(shifts[:i] - lam[j]) <= reaches[:i]))]
+        # (skipped: a lower-half-plane conjugate, beyond reach, or an earlier shift's)
+        for x, p in _refined(A, E, keep, lam, V, lam_l, W, taken):
             found.append(x)
             parts.append(p)
             if abs(x.imag) > 1e-9 * max(1.0, abs(x)):  # its conjugate is a mode too

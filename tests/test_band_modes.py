@@ -63,3 +63,22 @@ def test_modes_of_a_large_closed_loop_say_they_are_the_band(monkeypatch, capsys)
     data = json.loads(capsys.readouterr().out)
     assert data["every_mode"] is False and data["modes_found"] < data["n_states"]
     assert data["zero_eigenvalues"] == 1  # the angle reference, found next to the shift at 0
+
+
+def test_a_band_not_searchable_is_one_line_and_exit_2(monkeypatch):
+    import subprocess
+    import sys
+
+    from eagc.errors import UsageError
+    from eagc.verbs import modes as verb
+
+    for bad in ("nan", "-1", "0"):
+        res = subprocess.run([sys.executable, "-m", "eagc.cli", "modes", "five_bus",
+                              "--max-hz", bad], capture_output=True, text=True, timeout=120)
+        lines = res.stderr.strip().splitlines()
+        assert res.returncode == 2 and len(lines) == 1 and "--max-hz" in lines[0], res.stderr
+    monkeypatch.setattr(modes_module, "DENSE_STATES", 10)  # five_bus counts as large
+    p = argparse.ArgumentParser()
+    verb.add_arguments(p)
+    with pytest.raises(UsageError, match="at most 100 Hz"):
+        verb.main(p.parse_args(["five_bus", "--max-hz", "500"]))

@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 
+from eagc.errors import UsageError
 from topology import load_case
 from topology.periods import CONTROL_MODES
 
@@ -25,7 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="list every mode (default: modes below --max-hz, no fast network modes)")
     p.add_argument("--max-hz", type=float, default=10.0,
                    help="list modes up to this frequency (Hz); a closed loop of more than "
-                        "3 000 states is searched over 0 to this band only")
+                        "3 000 states is searched over 0 to this band only (at most 100)")
     p.add_argument("--top", type=int, default=3, help="participating states shown per mode")
     p.add_argument("--network", choices=("dynamic", "phasor"), default=None,
                    help="network model, overriding the case's [control] network "
@@ -33,18 +34,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    if not (np.isfinite(args.max_hz) and args.max_hz > 0):
+        raise UsageError(f"--max-hz must be a positive number of Hz (got {args.max_hz})")
     case = load_case(args.case)
     if args.network:
         from plant_sim.phasor import with_network
 
         case = with_network(case, args.network)
-    from eagc.modes import BAND_SHIFT_HZ, UNDAMPED_DAMPING, ZERO_TOL, modes
+    from eagc.modes import BAND_SHIFT_HZ, UNDAMPED_DAMPING, ZERO_TOL, BandError, modes
 
     def progress(i: int, n: int, f_hz: float, found: int) -> None:  # a large closed loop's
         print(f"eagc modes: shift {i}/{n} ({f_hz:g} Hz): {found} modes so far",
               file=sys.stderr, flush=True)
 
-    m = modes(case, args.control, max_hz=args.max_hz, progress=progress)
+    try:
+        m = modes(case, args.control, max_hz=args.max_hz, progress=progress)
+    except BandError as exc:
+        raise UsageError(f"--max-hz {args.max_hz:g}: {exc}") from None
     ev = m.eigenvalues
     rows = []
     for k in range(len(ev)):
