@@ -29,6 +29,7 @@ from wire.bundle import BundleError, is_bundle_key
 from wire.bundle import unpack as unpack_bundle
 from wire.faults import FaultPlan
 from wire.mailbox import NOT_THIS_RUN
+from wire.process import begin_ending, stop_signal
 from wire.protocol import KINDS, Keys, Message, MessageError, decode, decode_or_none, peek
 from wire.runconf import RunConfig, impairment_setup, process_names
 from wire.transport import Node, Received
@@ -107,8 +108,10 @@ def reclaim_cpu() -> None:
 
 
 def _stopped(signum: int, frame) -> None:
+    """SIGTERM: normal scheduling back, then taken as wire.process takes it (once; any
+    other while the file is finished is not raised)."""
     reclaim_cpu()
-    raise KeyboardInterrupt
+    stop_signal(signum, frame)
 
 
 def _summarizer(case, conf: RunConfig):
@@ -185,7 +188,9 @@ def main(conf: RunConfig, out_path: str, expected: list[str] | None = None,
     finished: list[bool] = []
 
     def finish() -> None:
-        """Write the counts and close the file (once)."""
+        """Write the counts and close the file (once). A stop signal that comes while it
+        does is not raised (the file was left without its summary: measured, once in CI)."""
+        begin_ending()
         if not finished:
             finished.append(True)
             sink.metadata("counts", {

@@ -146,6 +146,24 @@ def test_stop_signals_in_a_burst_end_every_child_and_its_file(tmp_path):
     assert open_recording(tmp_path / "run.mcap").message_count > 100
 
 
+def test_stop_signals_while_the_recorder_finishes_leave_its_file_whole(tmp_path):
+    """A hail of SIGTERMs at the recorder (every 2 ms for 1.5 s) while it writes its end:
+    only the first is taken, and the file is finished. The recorder's own handler raised
+    each one, and the second cut its file's close short (no summary; seen once in CI)."""
+    proc, lines, pids = start_run(tmp_path)
+    recorder = pids["recorder"]
+    deadline = time.monotonic() + 1.5
+    while time.monotonic() < deadline and alive(recorder):
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(recorder, signal.SIGTERM)
+        time.sleep(0.002)
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(60)
+    assert survivors_named(pids) == {}
+    assert "Traceback" not in lines.text, lines.text
+    assert open_recording(tmp_path / "run.mcap").message_count > 100
+
+
 def _in_group(pgid: int) -> list[str]:
     """Every process of process group ``pgid`` (zombies too): pid, state and command."""
     found = []

@@ -48,7 +48,7 @@ class PeerTimeoutError(RuntimeError):
 _stopping = False  # a stop signal was taken: the process is ending
 
 
-def _raise_interrupt(signum: int, frame: Any) -> None:
+def stop_signal(signum: int, frame: Any) -> None:
     """A stop signal (SIGTERM; SIGHUP by hand) taken as Ctrl-C, once. Another one while the
     process ends is ignored: it would cut its end short. A launcher's SIGKILL reaches each
     child as three SIGTERMs (wire.supervision), and the second, raised while the child
@@ -57,10 +57,30 @@ def _raise_interrupt(signum: int, frame: Any) -> None:
     than its launcher's grace (``bound_stop``)."""
     global _stopping
     if _stopping:
+        if not _bounded:
+            _bound()
         return
     _stopping = True
-    bound_stop()
+    _bound()
     raise KeyboardInterrupt
+
+
+_bounded = False  # the kernel will end this process if its end outlasts the grace
+
+
+def _bound() -> None:
+    global _bounded
+    _bounded = True
+    bound_stop()
+
+
+def begin_ending() -> None:
+    """The process is writing its end (a recorder closing its file): a stop signal from now
+    on is not raised, since it would cut that short, but still bounds the end in time
+    (``bound_stop``). Call it first, before anything of the end is done: a signal taken
+    before it raises where nothing has started, and the end is then done under the signal."""
+    global _stopping
+    _stopping = True
 
 
 def freeze_heap() -> None:
@@ -78,9 +98,9 @@ def run_process(name: str, fn: Callable[..., int] | str, *args: Any) -> NoReturn
     code = 1
     try:
         try:
-            signal.signal(signal.SIGTERM, _raise_interrupt)
+            signal.signal(signal.SIGTERM, stop_signal)
             if not supervised():  # a closed terminal: as Ctrl-C (under eagc run, the
-                signal.signal(signal.SIGHUP, _raise_interrupt)  # launcher's to take)
+                signal.signal(signal.SIGHUP, stop_signal)  # launcher's to take)
             die_with_supervisor()
             if isinstance(fn, str):
                 import importlib
