@@ -26,6 +26,7 @@ rate log(mu) / (L T).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,6 +38,7 @@ from eagc.modefit import frequency_hz, growth_rate
 from plant_sim.measure import area_measurements, generator_measurements
 from plant_sim.model import build_plant, jacobian, rhs
 from plant_sim.phasor import algebraic_states, is_phasor, reduce
+from plant_sim.timescales import TimescaleError, slow_subsystem
 from topology.case import Case
 from topology.load import with_control_mode
 from topology.periods import periods_of
@@ -47,6 +49,7 @@ STABLE_RADIUS = 1.0 + 1e-9  # spectral radius of the monodromy above this: unsta
 # E-AGC's area uses z_c (summed) plus its tie integral only as their sum z_r: moving one up
 # and the other down changes nothing, an eigenvalue exactly 1 per area that is no mode
 SPLIT_TOL = 1e-8
+DENSE_PLANT_MAX = 3000  # plants with more states (the network's eliminated): never dense
 DENSE_MAX = 600  # monodromy states up to this: dense eigenvalues, else ARPACK's largest few
 
 # the messages that cross between layers (wire.impair.COMMUNICATION_KEYS) and what they carry
@@ -84,12 +87,18 @@ class DiscretePlant:
     mode_names: tuple[str, ...] = ()  # each kept mode by the plant state most in it
 
 
-def discrete_plant(case: Case, tick: float) -> DiscretePlant:
-    """Linearise the plant at its initial equilibrium and discretise it over ``tick`` (ZOH)."""
+def discrete_plant(case: Case, tick: float, sparse: bool | None = None,
+                   progress: Callable[[str], None] | None = None) -> DiscretePlant:
+    """Linearise the plant at its initial equilibrium and discretise it over ``tick`` (ZOH).
+
+    Plants of more than ``DENSE_PLANT_MAX`` states (or ``sparse``) are never made dense:
+    the network's states are separated exactly (``plant_sim.timescales``), eliminated under
+    the phasor network, decoupled into their own fast subsystem, kept by its d.c. gain,
+    under the dynamic one; only the machines' slow subsystem is analysed densely."""
     plant, x0 = build_plant(case)
     ng, nl = case.gens.n, case.loads.n
     ones_l, ones_r = np.ones(nl), np.ones(case.res.n)
-    J = jacobian(plant, x0, ones_l, ones_r).toarray()
+    Js = jacobian(plant, x0, ones_l, ones_r)
     n = plant.n
     # inputs and outputs by central differences (the model's own functions, whatever states
     # it has)
@@ -114,11 +123,25 @@ def discrete_plant(case: Case, tick: float) -> DiscretePlant:
         xm[k] -= hk
         C[:, k] = (outputs(xp) - outputs(xm)) / (2 * hk)
     states = plant.lay.state_names(case)
+    network = algebraic_states(plant.lay)
+    if sparse is None:
+        sparse = n - (len(network) if is_phasor(case) else 0) > DENSE_PLANT_MAX
     feed = np.zeros((C.shape[0], ng + nl))  # direct feedthrough of the inputs
-    if is_phasor(case):  # the network's states are algebraic: eliminated (Schur complement)
-        J, keep, BB, C, feed = reduce(J, algebraic_states(plant.lay), np.hstack([B, Bd]), C)
-        B, Bd = BB[:, :ng], BB[:, ng:]
-        states = [states[k] for k in keep]
+    if sparse:
+        sub = slow_subsystem(Js, np.hstack([B, Bd]), C, network, is_phasor(case), progress)
+        if sub.fast_floor < FAST_MODE_RAD_S:
+            raise TimescaleError(f"the network's slowest mode ({sub.fast_floor:.0f} rad/s) is "
+                                 f"slower than {FAST_MODE_RAD_S:g} rad/s: it cannot be kept by "
+                                 "its d.c. gain")
+        J, C, feed = sub.A, sub.C, sub.D
+        B, Bd = sub.B[:, :ng], sub.B[:, ng:]
+        states = [states[k] for k in sub.slow]
+    else:
+        J = Js.toarray()
+        if is_phasor(case):  # the network's states are algebraic: eliminated (Schur complement)
+            J, keep, BB, C, feed = reduce(J, network, np.hstack([B, Bd]), C)
+            B, Bd = BB[:, :ng], BB[:, ng:]
+            states = [states[k] for k in keep]
     lam, V = la.eig(J)
     W = la.inv(V)  # rows: left eigenvectors with W V = I
     b, bd, c = W @ B, W @ Bd, C @ V
@@ -469,10 +492,12 @@ class Margin:
 
 def delay_margin(case: Case, control: str, link_class: str, max_s: float = 10.0,
                  base: dict[str, int] | None = None,
-                 plant: DiscretePlant | None = None) -> Margin:
+                 plant: DiscretePlant | None = None,
+                 progress: Callable[[str], None] | None = None) -> Margin:
     """Smallest delay on ``link_class`` (whole ticks, the others at ``base``) that makes the
     loop unstable: doubling from one tick, then bisection. Stability need not be monotone
-    in the delay; this finds the first crossing the doubling brackets."""
+    in the delay; this finds the first crossing the doubling brackets. ``progress`` is
+    told each delay tried and its verdict."""
     case = with_control_mode(case, control)
     per = periods_of(case)
     plant = plant or discrete_plant(case, per.tick)
@@ -485,7 +510,10 @@ def delay_margin(case: Case, control: str, link_class: str, max_s: float = 10.0,
         return out
 
     def unstable(d: int) -> bool:
-        return spectral_radius(case, control, delays(d), plant) > STABLE_RADIUS
+        radius = spectral_radius(case, control, delays(d), plant)
+        if progress:
+            progress(f"{link_class}: {d * per.tick * 1e3:g} ms, spectral radius {radius:.6f}")
+        return radius > STABLE_RADIUS
 
     if unstable(0):
         return Margin(link_class, -1, 0, per.tick)

@@ -135,3 +135,26 @@ def test_five_bus_agc_onset_by_its_dominant_mode(tmp_path):
         rate = fit.rate[fit.nearest(m.mu[0])]
         assert np.sign(rate) == np.sign(m.rate[0]) == sign
         assert rate == pytest.approx(m.rate[0], rel=0.2)
+
+
+def test_a_margin_search_tells_each_delay_it_tries(monkeypatch, capsys):
+    """delay_margin reports every delay it tries with its spectral radius: the last stable
+    one and the first unstable one among them are the margin it returns; the verb's
+    printer says such steps on stderr once the work has taken PROGRESS_AFTER_S."""
+    import re
+
+    import eagc.verbs.recording as verbs
+
+    case = load_case("five_bus")
+    said: list[str] = []
+    m = delay_margin(case, "eagc", "all", 2.0, progress=said.append)
+    tried = {round(float(d) / 1e3 / m.tick): float(r) for d, r in
+             (re.fullmatch(r"all: (\S+) ms, spectral radius (\S+)", s).groups() for s in said)}
+    assert m.onset_ticks is not None and tried[m.onset_ticks] > 1.0
+    assert tried[m.stable_ticks] <= 1.0
+    assert all(r <= 1.0 for d, r in tried.items() if d <= m.stable_ticks)
+    monkeypatch.setattr(verbs, "PROGRESS_AFTER_S", 0.0)
+    show = verbs.slow_steps("eagc margins")
+    show(said[0])
+    show(said[1])  # within PROGRESS_EVERY_S of the last line: not said
+    assert capsys.readouterr().err.splitlines() == [f"eagc margins: {said[0]} (0 s)"]

@@ -68,6 +68,7 @@ def main(args: argparse.Namespace) -> int:
         loop_modes,
         sampled_loop,
     )
+    from plant_sim.timescales import TimescaleError
     from topology.load import with_control_mode
     from topology.periods import periods_of
 
@@ -88,14 +89,23 @@ def main(args: argparse.Namespace) -> int:
                              f"(expected {', '.join(LINK_CLASSES)})")
     if not classes:
         raise UsageError(f"--control {args.control}: no communication links to delay")
-    plant = discrete_plant(with_control_mode(case, args.control), per.tick)
+    from eagc.verbs.recording import slow_steps
+
+    progress = slow_steps("eagc margins")
+    progress(f"linearising the plant ({case.gens.n} units)")
+    try:
+        plant = discrete_plant(with_control_mode(case, args.control), per.tick,
+                               progress=progress)
+    except TimescaleError as exc:
+        raise UsageError(f"{case.name}: {exc}") from None
+    progress(f"the closed loop's eigenvalues ({len(plant.mu)} plant modes)")
     ticks = math.ceil(delay_s / per.tick - 1e-9)
     loop = sampled_loop(case, args.control, dict.fromkeys(LINKS, ticks), plant)
     m = loop_modes(loop, k=max(args.modes, 6))
     rows = _mode_rows(m, args.modes, loop)
     margins = []
     for c in classes:
-        mg = delay_margin(case, args.control, c, cap_s, plant=plant)
+        mg = delay_margin(case, args.control, c, cap_s, plant=plant, progress=progress)
         entry = {"link_class": c, "stable_to_s": round(mg.margin_s, 6),
                  "onset_s": None if mg.onset_s is None else round(mg.onset_s, 6),
                  "first_unstable": None}

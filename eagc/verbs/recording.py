@@ -92,6 +92,27 @@ def slow_progress(text):
     return show
 
 
+def slow_steps(prefix: str):
+    """A callback taking what a long computation is doing (a line of text) that says it on
+    stderr after ``prefix``, with the seconds so far, once the work has taken
+    PROGRESS_AFTER_S (nothing for short work), at most a line every PROGRESS_EVERY_S
+    (its results follow on stdout: no line is rewritten)."""
+    start = time.monotonic()
+    every = PROGRESS_EVERY_S[not sys.stderr.isatty()]
+    state = {"next": start + PROGRESS_AFTER_S}
+
+    def show(text: str) -> None:
+        now = time.monotonic()
+        if now < state["next"]:
+            return
+        state["next"] = now + every
+        msg = f"{prefix}: {text} ({now - start:.0f} s)"
+        sys.stderr.write(msg + "\n")
+        sys.stderr.flush()
+
+    return show
+
+
 def add_recover_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", type=Path, help="an MCAP file whose writer did not finish it")
     p.add_argument("-o", "--output", type=Path, default=None,
