@@ -49,8 +49,14 @@ STABLE_RADIUS = 1.0 + 1e-9  # spectral radius of the monodromy above this: unsta
 # E-AGC's area uses z_c (summed) plus its tie integral only as their sum z_r: moving one up
 # and the other down changes nothing, an eigenvalue exactly 1 per area that is no mode
 SPLIT_TOL = 1e-8
-DENSE_PLANT_MAX = 3000  # plants with more states (the network's eliminated): never dense
-DENSE_MAX = 600  # monodromy states up to this: dense eigenvalues, else ARPACK's largest few
+DENSE_PLANT_MAX = 3000  # plants with more states (the network's counted): never dense
+# monodromy states up to this: every eigenvalue (LAPACK, in real coordinates; ACTIVSg2000
+# under E-AGC, 3 103 states: 31 s, 0.6 GB), else ARPACK's largest few. ARPACK is no help
+# below it: identical units put hundreds of eigenvalues within 1e-5 of each other (ACTIVSg500:
+# 104 at |mu| = 0.9163, the radius among them), and its wanted set cuts through them
+# (ACTIVSg2000: 85 s for 4, over 10 min once E-AGC's split no longer takes two of them)
+DENSE_MAX = 8000
+ARPACK_TOL = 1e-9  # relative accuracy of those (the stability test is at STABLE_RADIUS)
 
 # the messages that cross between layers (wire.impair.COMMUNICATION_KEYS) and what they carry
 LINKS = ("zc", "cmd", "tie", "zr", "us")
@@ -91,7 +97,8 @@ def discrete_plant(case: Case, tick: float, sparse: bool | None = None,
                    progress: Callable[[str], None] | None = None) -> DiscretePlant:
     """Linearise the plant at its initial equilibrium and discretise it over ``tick`` (ZOH).
 
-    Plants of more than ``DENSE_PLANT_MAX`` states (or ``sparse``) are never made dense:
+    Plants of more than ``DENSE_PLANT_MAX`` states, network included (or ``sparse``), are
+    never made dense:
     the network's states are separated exactly (``plant_sim.timescales``), eliminated under
     the phasor network, decoupled into their own fast subsystem, kept by its d.c. gain,
     under the dynamic one; only the machines' slow subsystem is analysed densely."""
@@ -125,7 +132,7 @@ def discrete_plant(case: Case, tick: float, sparse: bool | None = None,
     states = plant.lay.state_names(case)
     network = algebraic_states(plant.lay)
     if sparse is None:
-        sparse = n - (len(network) if is_phasor(case) else 0) > DENSE_PLANT_MAX
+        sparse = n > DENSE_PLANT_MAX
     feed = np.zeros((C.shape[0], ng + nl))  # direct feedthrough of the inputs
     if sparse:
         sub = slow_subsystem(Js, np.hstack([B, Bd]), C, network, is_phasor(case), progress)
@@ -265,11 +272,74 @@ def sampled_loop(case: Case, control: str, delays: dict[str, int] | None = None,
     return loop
 
 
+@dataclass(frozen=True)
+class _PlantMap:
+    """The discrete plant as _Tick applies it: in its complex modal coordinates, or in real
+    ones (``partner`` set: a conjugate pair's two coordinates become the real and imaginary
+    parts of the first, the same loop matrix in a real basis at a quarter of the cost)."""
+
+    C: np.ndarray
+    D_fast: np.ndarray
+    D_fast_d: np.ndarray
+    gamma: np.ndarray
+    gamma_d: np.ndarray
+    mu: np.ndarray
+    turn: np.ndarray | None = None  # a pair's rotation: zeta' += turn * zeta[partner]
+    partner: np.ndarray | None = None
+    pairs: tuple[np.ndarray, np.ndarray] | None = None  # (first, second) of each pair
+
+    def advance(self, zeta: np.ndarray, u: np.ndarray, d: np.ndarray | None) -> np.ndarray:
+        nz = self.mu[:, None] * zeta + self.gamma @ u
+        if self.partner is not None:
+            nz += self.turn[:, None] * zeta[self.partner]
+        if d is not None:
+            nz += (self.gamma_d @ d)[:, None]
+        return nz
+
+    def to_modal(self, V: np.ndarray, rows: slice) -> np.ndarray:
+        """Vectors (columns) of the loop in this map's basis, in the complex modal one."""
+        if self.pairs is None:
+            return V
+        V = np.array(V, complex)
+        a, b = rows.start + self.pairs[0], rows.start + self.pairs[1]
+        re, im = V[a].copy(), V[b].copy()
+        V[a], V[b] = re + 1j * im, re - 1j * im
+        return V
+
+
+def _complex_map(lp: DiscretePlant) -> _PlantMap:
+    return _PlantMap(lp.C, lp.D_fast, lp.D_fast_d, lp.gamma, lp.gamma_d, lp.mu)
+
+
+def _real_map(lp: DiscretePlant) -> _PlantMap:
+    """The plant in real coordinates: zeta_j = a + i b for a pair (j, k = its conjugate),
+    a at j and b at k; real modes as they are."""
+    lam = lp.lam
+    first = np.flatnonzero(lam.imag > 0)
+    second = np.array([int(np.argmin(np.abs(lam - np.conj(lam[j])) + (lam.imag >= 0) * 1e300))
+                       for j in first], int)
+    if len(set(second.tolist())) != len(second) or (np.sum(lam.imag != 0) != 2 * len(first)):
+        raise ValueError("the kept plant modes are not in conjugate pairs")
+    m = len(lam)
+    mu = lp.mu.real.copy()
+    turn = np.zeros(m)
+    partner = np.arange(m)
+    partner[first], partner[second] = second, first
+    turn[first], turn[second] = -lp.mu[first].imag, lp.mu[first].imag
+    C = lp.C.real.copy()
+    C[:, first], C[:, second] = 2 * lp.C[:, first].real, -2 * lp.C[:, first].imag
+    g, gd = lp.gamma.real.copy(), lp.gamma_d.real.copy()
+    g[second], gd[second] = lp.gamma[first].imag, lp.gamma_d[first].imag
+    return _PlantMap(np.ascontiguousarray(C), lp.D_fast, lp.D_fast_d, g, gd, mu, turn, partner,
+                     (first, second))
+
+
 class _Tick:
     """Applies the loop's per-tick map to columns of states (the identity gives its matrix)."""
 
-    def __init__(self, loop: SampledLoop):
+    def __init__(self, loop: SampledLoop, real: bool = False):
         self.loop = loop
+        self.plant = _real_map(loop.plant) if real else _complex_map(loop.plant)
         case = loop.case
         ctl = build_controllers(case, *build_plant(case))
         self.ctl = ctl
@@ -322,7 +392,7 @@ class _Tick:
                  d_last: np.ndarray | None = None) -> np.ndarray:
         """States at tick t+1 from those at t (columns); ``d`` an optional load-scale deviation
         over [t, t+1], ``d_last`` the one over the tick before (what the fast modes show)."""
-        lp, ix, per = self.loop.plant, self.loop.index, self.per
+        lp, ix, per = self.plant, self.loop.index, self.per
         X = X.copy()
         out = X.copy()
         ng, na = self.ng, self.na
@@ -373,22 +443,35 @@ class _Tick:
             o = -(self.kp[:, None] * f + self.ki[:, None] * integ)
             out[ix["ace_filter"]], out[ix["ace_integral"]], out[ix["agc_out"]] = f, integ, o
             self._push(X, out, "cmd", t, o)
-        zeta = X[ix["plant"]]
-        nz = lp.mu[:, None] * zeta + lp.gamma @ u
-        if d is not None:
-            nz = nz + (lp.gamma_d @ d)[:, None]
-        out[ix["plant"]] = nz
+        out[ix["plant"]] = lp.advance(X[ix["plant"]], u, d)
         out[ix["u_last"]] = u
         return out
 
 
-def monodromy(loop: SampledLoop) -> np.ndarray:
-    """The map of the loop's states over one period of L ticks (starting at a tick 0)."""
-    step = _Tick(loop)
-    X = np.eye(loop.n, dtype=complex)
+def monodromy(loop: SampledLoop, real: bool = False) -> np.ndarray:
+    """The map of the loop's states over one period of L ticks (starting at a tick 0), in
+    the plant's complex modal coordinates (``real``: in ``_real_map``'s)."""
+    step = _Tick(loop, real)
+    X = np.eye(loop.n, dtype=float if real else complex)
     for t in range(loop.L):
         X = step(X, t)
     return X
+
+
+def split_directions(loop: SampledLoop) -> tuple[np.ndarray, np.ndarray]:
+    """E-AGC's z_c / tie-integral split, one exact eigenvector of the monodromy per area
+    (eigenvalue 1): z_c of the area and every copy of it in the zc link up by one, its tie
+    integral down by one; z_r, and so everything else, unchanged. Returns the vectors
+    (n, areas) and the tie integrals' indices (where each is -1)."""
+    na = loop.case.n_areas
+    V = np.zeros((loop.n, na))
+    zc, ti = loop.index["z_c_sum"], loop.index["tie_integral"]
+    lk, reg = loop.links["zc"], loop.index["link_zc"]
+    for a in range(na):
+        V[zc.start + a, a] = 1.0
+        V[ti.start + a, a] = -1.0
+        V[reg.start + a:reg.stop:lk.dim, a] = 1.0
+    return V, np.arange(ti.start, ti.start + na)
 
 
 @dataclass(frozen=True)
@@ -433,37 +516,56 @@ class LoopModes:
 
 
 def loop_modes(loop: SampledLoop, vectors: bool = True, k: int = 8) -> LoopModes:
-    """Eigenvalues of the loop's monodromy (all when small, else the ``k`` largest)."""
+    """Eigenvalues of the loop's monodromy (all when small, else the ``k`` largest).
+
+    The monodromy is taken in real coordinates (``_real_map``), its eigenvectors given back
+    in the plant's modal ones. A large loop's k largest come from ARPACK with E-AGC's
+    split deflated exactly (``split_directions``: P M with P the projector along them),
+    so that no wanted eigenvalue is one of its n_areas eigenvalues 1."""
     period = loop.L * loop.tick
+    step = _Tick(loop, real=True)
+    eagc = CONTROL_MODES[loop.control].base == "eagc"
     if loop.n <= DENSE_MAX:
-        M = monodromy(loop)
+        M = monodromy(loop, real=True)
         if vectors:
             w, V = la.eig(M)
         else:
             w, V = la.eigvals(M), None
+        split = np.zeros(len(w), bool)
+        if eagc:
+            near = np.flatnonzero(np.abs(w - 1) < SPLIT_TOL)
+            split[near[:loop.case.n_areas]] = True
+        n_split = int(split.sum())
+        w = w[~split]
+        V = None if V is None else V[:, ~split]
     else:
-        step = _Tick(loop)
+        S, ties = split_directions(loop) if eagc else (np.zeros((loop.n, 0)), np.zeros(0, int))
 
-        def apply(x: np.ndarray) -> np.ndarray:
-            X = np.asarray(x, complex).reshape(loop.n, -1)
+        def period(X: np.ndarray) -> np.ndarray:
             for t in range(loop.L):
                 X = step(X, t)
+            return X
+
+        def apply(x: np.ndarray) -> np.ndarray:
+            X = period(np.asarray(x, float).reshape(loop.n, -1))
+            X = X + S @ X[ties]  # P M x: the split's eigenvalues 1 become 0
             return X.reshape(x.shape)
 
-        op = sla.LinearOperator((loop.n, loop.n), matvec=apply, dtype=complex)
-        w, V = sla.eigs(op, k=min(k + loop.case.n_areas, loop.n - 2), which="LM", tol=1e-10)
+        op = sla.LinearOperator((loop.n, loop.n), matvec=apply, dtype=float)
+        w, V = sla.eigs(op, k=min(k, loop.n - 2), which="LM", tol=ARPACK_TOL)
+        if vectors and S.shape[1]:
+            # P M x = mu x: M x = mu x + S beta, and x + S beta / (mu - 1) is M's eigenvector
+            beta = w * V[ties] - period(V)[ties]
+            V = V + S @ (beta / (w - 1.0))
         V = V if vectors else None
-    split = np.zeros(len(w), bool)
-    if CONTROL_MODES[loop.control].base == "eagc":
-        near = np.flatnonzero(np.abs(w - 1) < SPLIT_TOL)
-        split[near[:loop.case.n_areas]] = True
-    w = w[~split]
-    V = None if V is None else V[:, ~split]
+        n_split = S.shape[1]
+    if V is not None:
+        V = step.plant.to_modal(V, loop.index["plant"])
     order = np.argsort(-np.abs(w))
     weights = np.ones(loop.n)
     weights[loop.index["plant"]] = np.linalg.norm(loop.plant.C, axis=0)
     return LoopModes(w[order], period, loop.names(), None if V is None else V[:, order],
-                     int(split.sum()), weights)
+                     n_split, weights)
 
 
 def spectral_radius(case: Case, control: str, delays: dict[str, int],

@@ -90,3 +90,42 @@ def test_sparse_discrete_plant_equals_the_dense_one(case, network):
     if network == "dynamic" and case == "ieee39":
         a, b = (delay_margin(c, "eagc", "all", 2.0, plant=p) for p in (dense, sparse))
         assert (a.stable_ticks, a.onset_ticks) == (b.stable_ticks, b.onset_ticks)
+
+
+def test_the_split_directions_are_exact_eigenvectors_of_the_monodromy():
+    """E-AGC's z_c / tie-integral split: M v = v exactly for each area's direction, with
+    delays on every link (their registers hold copies of z_c)."""
+    from eagc.margins import monodromy, sampled_loop, split_directions
+
+    loop = sampled_loop(load_case("five_bus"), "eagc", dict.fromkeys(LINKS, 12))
+    S, ties = split_directions(loop)
+    M = monodromy(loop, real=True)
+    assert S.shape[1] == 2 and np.abs(M @ S - S).max() < 1e-12
+    assert np.all(S[ties, np.arange(2)] == -1.0)
+    # the real coordinates give the complex modal loop's eigenvalues (those away from the
+    # registers' zero eigenvalue, whose Jordan blocks round-off scatters)
+    def outer(A):
+        w = np.linalg.eigvals(A)
+        return w[np.abs(w) > 0.3]
+
+    a, b = outer(M), outer(monodromy(loop))
+    assert len(a) == len(b) and np.abs(a[:, None] - b[None, :]).min(axis=1).max() < 1e-10
+
+
+@pytest.mark.parametrize("control,delay", [("eagc", 0), ("eagc", 20), ("agc", 15)])
+def test_a_large_loops_arpack_path_finds_the_dense_largest(monkeypatch, control, delay):
+    """Forced onto five_bus, the path for loops above DENSE_MAX (ARPACK on the real
+    monodromy, E-AGC's split deflated) finds the dense path's largest eigenvalues, and
+    eigenvectors that are the monodromy's in the complex modal coordinates."""
+    import eagc.margins as margins
+
+    loop = margins.sampled_loop(load_case("five_bus"), control, dict.fromkeys(LINKS, delay))
+    dense = margins.loop_modes(loop, k=6)
+    monkeypatch.setattr(margins, "DENSE_MAX", 0)
+    large = margins.loop_modes(loop, k=6)
+    assert large.n_split == dense.n_split
+    assert np.allclose(np.abs(large.mu[:4]), np.abs(dense.mu[:4]), rtol=1e-8)
+    assert large.radius == pytest.approx(dense.radius, rel=1e-9)
+    M = margins.monodromy(loop)
+    v = large.vectors[:, 0]
+    assert np.abs(M @ v - large.mu[0] * v).max() < 1e-7 * np.abs(v).max()
