@@ -54,7 +54,7 @@ DENSE_PLANT_MAX = 3000  # plants with more states (the network's counted): never
 # under E-AGC, 3 103 states: 31 s, 0.6 GB), else ARPACK's largest few. ARPACK is no help
 # below it: identical units put hundreds of eigenvalues within 1e-5 of each other (ACTIVSg500:
 # 104 at |mu| = 0.9163, the radius among them), and its wanted set cuts through them
-# (ACTIVSg2000: 85 s for 4, over 10 min once E-AGC's split no longer takes two of them)
+# (ACTIVSg2000: 85 s for 4, over 10 min once E-AGC's deflated split no longer takes two)
 DENSE_MAX = 8000
 ARPACK_TOL = 1e-9  # relative accuracy of those (the stability test is at STABLE_RADIUS)
 
