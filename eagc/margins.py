@@ -37,7 +37,7 @@ from eagc.controllers import CONTROL_MODES, build_controllers
 from eagc.modefit import frequency_hz, growth_rate
 from plant_sim.measure import area_measurements, generator_measurements
 from plant_sim.model import build_plant, jacobian, rhs
-from plant_sim.phasor import algebraic_states, is_phasor, reduce
+from plant_sim.phasor import algebraic_states, is_phasor
 from plant_sim.timescales import TimescaleError, slow_subsystem
 from topology.case import Case
 from topology.load import with_control_mode
@@ -97,11 +97,11 @@ def discrete_plant(case: Case, tick: float, sparse: bool | None = None,
                    progress: Callable[[str], None] | None = None) -> DiscretePlant:
     """Linearise the plant at its initial equilibrium and discretise it over ``tick`` (ZOH).
 
-    Plants of more than ``DENSE_PLANT_MAX`` states, network included (or ``sparse``), are
-    never made dense:
-    the network's states are separated exactly (``plant_sim.timescales``), eliminated under
-    the phasor network, decoupled into their own fast subsystem, kept by its d.c. gain,
-    under the dynamic one; only the machines' slow subsystem is analysed densely."""
+    The network's states are separated exactly (``plant_sim.timescales``): eliminated
+    under the phasor network; under the dynamic one, for plants of more than
+    ``DENSE_PLANT_MAX`` states, network included (or ``sparse``), decoupled into their own
+    fast subsystem, kept by its d.c. gain. Only the machines' slow subsystem is analysed
+    densely; a smaller dynamic plant's whole Jacobian is."""
     plant, x0 = build_plant(case)
     ng, nl = case.gens.n, case.loads.n
     ones_l, ones_r = np.ones(nl), np.ones(case.res.n)
@@ -134,7 +134,8 @@ def discrete_plant(case: Case, tick: float, sparse: bool | None = None,
     if sparse is None:
         sparse = n > DENSE_PLANT_MAX
     feed = np.zeros((C.shape[0], ng + nl))  # direct feedthrough of the inputs
-    if sparse:
+    # the phasor network's states are algebraic: eliminated (Schur complement), any size
+    if sparse or is_phasor(case):
         sub = slow_subsystem(Js, np.hstack([B, Bd]), C, network, is_phasor(case), progress)
         if sub.fast_floor < FAST_MODE_RAD_S:
             raise TimescaleError(f"the network's slowest mode ({sub.fast_floor:.0f} rad/s) is "
@@ -145,10 +146,6 @@ def discrete_plant(case: Case, tick: float, sparse: bool | None = None,
         states = [states[k] for k in sub.slow]
     else:
         J = Js.toarray()
-        if is_phasor(case):  # the network's states are algebraic: eliminated (Schur complement)
-            J, keep, BB, C, feed = reduce(J, network, np.hstack([B, Bd]), C)
-            B, Bd = BB[:, :ng], BB[:, ng:]
-            states = [states[k] for k in keep]
     lam, V = la.eig(J)
     W = la.inv(V)  # rows: left eigenvectors with W V = I
     b, bd, c = W @ B, W @ Bd, C @ V
@@ -448,14 +445,17 @@ class _Tick:
         return out
 
 
+def _period(step: _Tick, X: np.ndarray) -> np.ndarray:
+    """Columns of states after one period of L ticks (from a tick 0)."""
+    for t in range(step.loop.L):
+        X = step(X, t)
+    return X
+
+
 def monodromy(loop: SampledLoop, real: bool = False) -> np.ndarray:
     """The map of the loop's states over one period of L ticks (starting at a tick 0), in
     the plant's complex modal coordinates (``real``: in ``_real_map``'s)."""
-    step = _Tick(loop, real)
-    X = np.eye(loop.n, dtype=float if real else complex)
-    for t in range(loop.L):
-        X = step(X, t)
-    return X
+    return _period(_Tick(loop, real), np.eye(loop.n, dtype=float if real else complex))
 
 
 def split_directions(loop: SampledLoop) -> tuple[np.ndarray, np.ndarray]:
@@ -526,7 +526,7 @@ def loop_modes(loop: SampledLoop, vectors: bool = True, k: int = 8) -> LoopModes
     step = _Tick(loop, real=True)
     eagc = CONTROL_MODES[loop.control].base == "eagc"
     if loop.n <= DENSE_MAX:
-        M = monodromy(loop, real=True)
+        M = _period(step, np.eye(loop.n))
         if vectors:
             w, V = la.eig(M)
         else:
@@ -541,13 +541,8 @@ def loop_modes(loop: SampledLoop, vectors: bool = True, k: int = 8) -> LoopModes
     else:
         S, ties = split_directions(loop) if eagc else (np.zeros((loop.n, 0)), np.zeros(0, int))
 
-        def period(X: np.ndarray) -> np.ndarray:
-            for t in range(loop.L):
-                X = step(X, t)
-            return X
-
         def apply(x: np.ndarray) -> np.ndarray:
-            X = period(np.asarray(x, float).reshape(loop.n, -1))
+            X = _period(step, np.asarray(x, float).reshape(loop.n, -1))
             X = X + S @ X[ties]  # P M x: the split's eigenvalues 1 become 0
             return X.reshape(x.shape)
 
@@ -555,7 +550,7 @@ def loop_modes(loop: SampledLoop, vectors: bool = True, k: int = 8) -> LoopModes
         w, V = sla.eigs(op, k=min(k, loop.n - 2), which="LM", tol=ARPACK_TOL)
         if vectors and S.shape[1]:
             # P M x = mu x: M x = mu x + S beta, and x + S beta / (mu - 1) is M's eigenvector
-            beta = w * V[ties] - period(V)[ties]
+            beta = w * V[ties] - _period(step, V)[ties]
             V = V + S @ (beta / (w - 1.0))
         V = V if vectors else None
         n_split = S.shape[1]

@@ -56,7 +56,6 @@ class SlowSubsystem:
     C: np.ndarray  # (n_y, n_s)
     D: np.ndarray  # (n_y, n_in)
     slow: np.ndarray  # indices of the slow states in the plant's state vector
-    terms: int = 0  # iterations of L's fixed point plus terms of H's series (0: phasor)
     # smallest |eigenvalue| of A_fast, 1/s (inf for the phasor network)
     fast_floor: float = float("inf")
 
@@ -127,7 +126,7 @@ def slow_subsystem(J: sp.spmatrix, B: np.ndarray, C: np.ndarray, fast: np.ndarra
     C_slow = C_s + C_f @ L
     D = -C_f @ Z0 - C_slow @ tail  # -(C_f + C_slow H) A_fast^-1 B_eta
     floor = _fast_floor(fast_solve, len(fast))
-    return SlowSubsystem(A_slow, B_s - H_B, C_slow, D, slow, terms + k + 1, floor)
+    return SlowSubsystem(A_slow, B_s - H_B, C_slow, D, slow, floor)
 
 
 def _fast_floor(fast_solve: Callable[[np.ndarray], np.ndarray], n_fast: int) -> float:
