@@ -78,26 +78,14 @@ def differential_states(n: int, algebraic: np.ndarray) -> np.ndarray:
     return np.flatnonzero(keep)
 
 
-def reduce(A: np.ndarray, algebraic: np.ndarray, B: np.ndarray | None = None,
-           C: np.ndarray | None = None):
-    """Eliminate algebraic states from the linear DAE  [x_d'; 0] = A [x_d; x_a] + B u,
-    y = C x  (Schur complement):
-        x_d' = (A_dd - A_da A_aa^-1 A_ad) x_d + (B_d - A_da A_aa^-1 B_a) u,
-        y = (C_d - C_a A_aa^-1 A_ad) x_d - C_a A_aa^-1 B_a u.
-    Returns (A_red, kept state indices) and, with B and C given, also (B_red, C_red, D)."""
+def reduce(A: np.ndarray, algebraic: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eliminate algebraic states from the linear DAE  [x_d'; 0] = A [x_d; x_a]  (Schur
+    complement):  x_d' = (A_dd - A_da A_aa^-1 A_ad) x_d.  Returns (A_red, kept state
+    indices). With inputs and outputs, and sparse factors: plant_sim.timescales."""
     n = A.shape[0]
     keep = differential_states(n, algebraic)
-    Aaa = A[np.ix_(algebraic, algebraic)]
-    lu = _lu(Aaa)
-    X = _solve(lu, A[np.ix_(algebraic, keep)])  # A_aa^-1 A_ad
-    A_red = A[np.ix_(keep, keep)] - A[np.ix_(keep, algebraic)] @ X
-    if B is None or C is None:
-        return A_red, keep
-    Y = _solve(lu, B[algebraic])  # A_aa^-1 B_a
-    B_red = B[keep] - A[np.ix_(keep, algebraic)] @ Y
-    C_red = C[:, keep] - C[:, algebraic] @ X
-    D = -C[:, algebraic] @ Y
-    return A_red, keep, B_red, C_red, D
+    X = _solve(_lu(A[np.ix_(algebraic, algebraic)]), A[np.ix_(algebraic, keep)])
+    return A[np.ix_(keep, keep)] - A[np.ix_(keep, algebraic)] @ X, keep
 
 
 def _lu(M: np.ndarray):
