@@ -207,7 +207,8 @@ def test_a_process_waits_for_the_tokens_of_the_live_processes_it_sends_to():
 
     endpoint = free_tcp_endpoint()
     router = open_router(endpoint)
-    conf = RunConfig("five_bus", "eagc", "waits", endpoint, recorded=False)
+    # the run's --wait-timeout (30 s by default) would outlast the waits' own timeouts
+    conf = RunConfig("five_bus", "eagc", "waits", endpoint, recorded=False, wait_timeout_s=0.5)
     plan = FaultPlan({"gen/G2": (0, None)})  # killed at tick 0: not waited for
     try:
         with Node(endpoint, "waits", "area/1") as waiter, Node(endpoint, "waits", "gen/G1") as g1:
