@@ -158,3 +158,48 @@ def test_a_margin_search_tells_each_delay_it_tries(monkeypatch, capsys):
     show(said[0])
     show(said[1])  # within PROGRESS_EVERY_S of the last line: not said
     assert capsys.readouterr().err.splitlines() == [f"eagc margins: {said[0]} (0 s)"]
+
+
+def test_the_area_loops_rate_sets_the_margin():
+    """An area's LQR closes dz_r/dt = -sum(K_r) z_r; the faster that loop
+    ([control.eagc] area_rate_per_s), the less delay E-AGC holds on five_bus: from 200 ms at
+    0.5/s to none at 16/s, where the first tick of delay makes a 1.5 Hz mode grow (the
+    mechanism that makes ACTIVSg2000's defaults, up to 12/s, fail at one tick:
+    docs/results.md)."""
+    import copy
+
+    from topology.load import build_case
+
+    base = load_case("five_bus")
+    plant = discrete_plant(base, 0.02)
+    margins = {}
+    for rate in (0.5, 2.0, 8.0, 16.0):
+        raw = copy.deepcopy(base.raw)
+        raw.setdefault("control", {}).setdefault("eagc", {})["area_rate_per_s"] = rate
+        margins[rate] = delay_margin(build_case(raw, base.source), "eagc", "all", 1.0,
+                                     plant=plant)
+    ticks = [m.stable_ticks for m in margins.values()]
+    assert ticks == sorted(ticks, reverse=True) and ticks[0] >= 5 * max(ticks[-2], 1)
+    fastest = margins[16.0]
+    assert fastest.stable_ticks == 0 and fastest.onset_ticks == 1
+    assert fastest.onset_modes.rate[0] > 0.5  # growing fast, not a marginal crossing
+
+
+def test_the_margins_verb_names_each_areas_loop_rate():
+    """eagc margins says each area's sum(K_r) under E-AGC (ieee39: sqrt(3), sqrt(2),
+    sqrt(5) at Q_r = 1), and none under AGC."""
+    import json
+    import subprocess
+    import sys
+
+    def run(control):
+        res = subprocess.run([sys.executable, "-m", "eagc.cli", "margins", "ieee39", "--control",
+                              control, "--link", "measurement", "--max-delay", "40ms", "--json"],
+                             capture_output=True, text=True, timeout=300)
+        assert res.returncode == 0, res.stderr
+        return json.loads(res.stdout)
+
+    rates = run("eagc")["area_rate_per_s"]
+    assert rates == pytest.approx({"1": 3**0.5, "2": 2**0.5, "3": 5**0.5}, rel=1e-6)
+    assert "area_rate_per_s" not in run("agc")
+

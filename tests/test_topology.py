@@ -165,3 +165,53 @@ def test_docs_table_is_generated_from_schema():
 
     page = Path(__file__).parents[1] / "docs" / "topology.md"
     assert page.read_text() == schema_markdown(), "regenerate: python -m topology.docs > docs/topology.md"
+
+
+def _with_eagc(raw, **values):
+    r = copy.deepcopy(raw)
+    r.setdefault("control", {}).setdefault("eagc", {}).update(values)
+    return r
+
+
+@pytest.mark.parametrize("weights", ["given", "cost"])
+def test_area_rate_sets_every_areas_loop_rate(weights):
+    """[control.eagc] area_rate_per_s: each area's Q_r gives sum(K_r) = the rate, whatever
+    its number of units (ieee39: 3, 2 and 5) and its R_i; Q_area_per_area overrides it."""
+    from agents.lqr import integrator_lqr_gain
+
+    raw = load_case("ieee39").raw
+    case = build_case(_with_eagc(raw, area_rate_per_s=2.5, weights=weights), "ieee39.toml")
+    sizes = [len(case.area_gens(a)) for a in range(case.n_areas)]
+    assert len(set(sizes)) == 3
+    rates = [integrator_lqr_gain(case.areas.Q_area[a], case.gens.R[case.area_gens(a)]).sum()
+             for a in range(case.n_areas)]
+    assert np.allclose(rates, 2.5, rtol=1e-12)
+    assert len(set(np.round(case.areas.Q_area, 12))) == 3  # a weight per area size
+    per = build_case(_with_eagc(raw, area_rate_per_s=2.5, Q_area_per_area=[1.0, 2.0, 3.0]),
+                     "ieee39.toml")
+    assert per.areas.Q_area.tolist() == [1.0, 2.0, 3.0]
+
+
+@pytest.mark.parametrize("value,expect", [(0.0, "'area_rate_per_s' must be >0"),
+                                          ("fast", "'area_rate_per_s' must be int/float")])
+def test_a_bad_area_rate_is_one_line(raw, value, expect):
+    with pytest.raises(TopologyError) as exc:
+        build_case(_with_eagc(raw, area_rate_per_s=value), "five_bus.toml")
+    assert expect in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_eagc_at_agcs_rate_gives_every_area_agcs_integral_gain():
+    """Control mode eagc_agc_rate: sum(K_r) = k_i in every area, over a case's own
+    Q_area_per_area."""
+    from agents.lqr import integrator_lqr_gain
+    from topology.load import with_control_mode
+
+    raw = load_case("ieee39").raw
+    case = build_case(_with_eagc(raw, Q_area_per_area=[1.0, 2.0, 3.0]), "ieee39.toml")
+    run = with_control_mode(case, "eagc_agc_rate")
+    ki = float(case.control["agc"]["ki"])
+    for a in range(run.n_areas):
+        units = run.area_gens(a)
+        assert integrator_lqr_gain(run.areas.Q_area[a], run.gens.R[units]).sum() == \
+            pytest.approx(ki, rel=1e-12)
+

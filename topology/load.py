@@ -156,11 +156,23 @@ def _paths_from(folder: Path, scenario: Any) -> Any:
     return {**scenario, "res_profile": profiles}
 
 
-def _q_areas(src: str, eagc: dict, areas: list[dict], q_default: float) -> np.ndarray:
-    """Q_r per area: [control.eagc] Q_area_per_area when given, else each area's own or the
-    default."""
+def state_weight_for_rate(rate: float, r_weights: np.ndarray) -> float:
+    """Q_r whose area LQR closes the area's loop dz_r/dt = -sum(K_r) z_r at ``rate`` (1/s):
+    sum(K_r) = sqrt(Q_r sum(1/R_i)) (agents.lqr, eq. 12), so Q_r = rate^2 / sum(1/R_i)."""
+    return rate**2 / float(np.sum(1.0 / np.asarray(r_weights, float)))
+
+
+def _q_areas(src: str, eagc: dict, areas: list[dict], q_default: float, r_gen: np.ndarray,
+             gen_area: np.ndarray) -> np.ndarray:
+    """Q_r per area: [control.eagc] Q_area_per_area when given; else area_rate_per_s when
+    given (each area's Q_r for that rate, whatever its number of units); else each area's
+    own eagc_Q_area or the default Q_area."""
     per = eagc.get("Q_area_per_area")
     if per is None:
+        rate = eagc.get("area_rate_per_s")
+        if rate is not None:
+            return np.array([state_weight_for_rate(rate, r_gen[gen_area == a])
+                             for a in range(len(areas))], float)
         return np.array([q_default if a["eagc_Q_area"] is None else a["eagc_Q_area"]
                          for a in areas], float)
     if (len(per) != len(areas) or any(isinstance(q, bool) or not isinstance(q, (int, float))
@@ -199,10 +211,9 @@ def with_control_mode(case: Case, control: str) -> Case:
     ctl["area_period_s"] = cycle
     ctl["system_period_s"] = cycle * max(1, math.ceil(case.control["system_period_s"] / cycle
                                                       - 1e-9))
-    ki = float(case.control["agc"]["ki"])
-    ctl.get("eagc", {}).pop("Q_area_per_area", None)  # the areas' own Q_r below decide
-    for a, area in enumerate(raw["area"]):
-        area["eagc_Q_area"] = ki**2 / float(np.sum(1.0 / case.gens.R[case.area_gens(a)]))
+    eg = ctl.setdefault("eagc", {})
+    eg.pop("Q_area_per_area", None)  # every area's Q_r from AGC's rate k_i instead
+    eg["area_rate_per_s"] = float(case.control["agc"]["ki"])
     return build_case(raw, case.source)
 
 
@@ -467,7 +478,7 @@ def build_case(raw: dict[str, Any], source: str = "<dict>") -> Case:
             names=[a["name"] or str(a["id"]) for a in areas],
             bias=[_bias(src, a) for a in areas],
             R_system=r_system,
-            Q_area=_q_areas(src, control["eagc"], areas, q_default),
+            Q_area=_q_areas(src, control["eagc"], areas, q_default, r_gen, gen_area),
             agc_limit=np.array([agc_default if a["agc_limit_mw"] is None else a["agc_limit_mw"]
                                 for a in areas], float) / s_base,
         ),

@@ -322,9 +322,14 @@ TABLES: dict[str, tuple[Field, ...]] = {
            "'given' (eagc_R, eagc_R_system as the case states them) or 'cost': R_i ∝ c2_i "
            "within an area and R_s,a ∝ 1/sum(1/c2_i), so the LQR splits follow equal "
            "incremental cost"),
+        _f("area_rate_per_s", NUM, "1/s", None, ">0",
+           "each area's Q_r set so that its loop dz_r/dt = -sum(K_r) z_r closes at this rate, "
+           "whatever its number of units: Q_r = rate^2 / sum(1/R_i) (with Q_r = 1, "
+           "sum(K_r) = sqrt(sum(1/R_i)) grows with the area's size); overrides each area's "
+           "eagc_Q_area and Q_area"),
         _f("Q_area_per_area", list, "1/s^2", None, "",
            "Q_r of every area in the case's area order (what eagc tune writes); overrides "
-           "each area's eagc_Q_area and Q_area"),
+           "area_rate_per_s, each area's eagc_Q_area and Q_area"),
     ),
 }
 

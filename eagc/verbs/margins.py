@@ -58,6 +58,18 @@ def _mode_rows(m, n: int, loop) -> list[dict]:
     return rows
 
 
+def _area_rates(case, control: str) -> dict[str, float]:
+    """Each area's sum(K_r) (1/s) under an E-AGC control; {} for the others."""
+    from agents.lqr import integrator_lqr_gain
+    from topology.periods import CONTROL_MODES
+
+    if CONTROL_MODES[control].base != "eagc":
+        return {}
+    return {str(aid): round(float(integrator_lqr_gain(
+        case.areas.Q_area[a], case.gens.R[case.area_gens(a)]).sum()), 6)
+        for a, aid in enumerate(case.areas.ids)}
+
+
 def main(args: argparse.Namespace) -> int:
     from eagc.margins import (
         LINK_CLASSES,
@@ -120,6 +132,9 @@ def main(args: argparse.Namespace) -> int:
            "n_states": loop.n, "plant_modes_kept": len(plant.mu), "plant_modes_fast": plant.n_fast,
            "plant_modes_hidden": plant.n_hidden, "spectral_radius": m.radius,
            "stable": m.radius <= 1.0 + 1e-9, "modes": rows, "margins": margins}
+    rates = _area_rates(with_control_mode(case, args.control), args.control)
+    if rates:
+        out["area_rate_per_s"] = rates
     if args.json:
         print(json.dumps(out, indent=1))
         return 0
@@ -132,6 +147,9 @@ def main(args: argparse.Namespace) -> int:
         states = ", ".join(f"{s['name']} {s['share']:.2f}" for s in r["states"])
         print(f"{r['abs_mu']:9.6f} {r['rate_per_s']:+11.4f} {r['freq_hz']:9.3f} "
               f"{100 * r['damping']:7.2f}%  {states}")
+    if rates:
+        print("area loop rates sum(K_r) (1/s; the area LQR's dz_r/dt = -sum(K_r) z_r): "
+              + ", ".join(f"{a} {r:.3g}" for a, r in rates.items()))
     print(f"delay margin per link class (whole ticks, other links undelayed; search cap {cap_s:g} s):")
     for e in margins:
         if e["onset_s"] is None:
