@@ -57,7 +57,9 @@ def row(case, plant, link: str, cap_s: float, say) -> dict:
     mg = delay_margin(case, "eagc", link, cap_s, plant=plant, progress=say)
     out = {"area_rate_per_s": [round(r, 4) for r in rates],
            "max_rate_times_area_period": round(max(rates) * per.area * per.tick, 4),
-           "radius_at_0": round(float(m0.radius), 6), "stable_to_s": round(mg.margin_s, 6),
+           "radius_at_0": round(float(m0.radius), 6),
+           # None: unstable already without delay (no margin)
+           "stable_to_s": None if mg.stable_ticks < 0 else round(mg.margin_s, 6),
            "onset_s": None if mg.onset_s is None else round(mg.onset_s, 6), "onset_mode": None}
     if mg.onset_modes is not None:
         loop = sampled_loop(case, "eagc", dict.fromkeys(LINK_CLASSES[link], mg.onset_ticks),
@@ -80,6 +82,8 @@ def figure(results: dict, path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for r in results["rows"]:
+        if r["stable_to_s"] is None:  # unstable without delay: no margin to draw
+            continue
         x, lo = max(r["area_rate_per_s"]), r["stable_to_s"] * 1e3
         shipped = r["rate"] == "shipped"
         color = "C3" if shipped else "C0"
@@ -143,7 +147,8 @@ def main() -> int:
         say(f"area rate {r}")
         out = {"rate": r, **row(with_area_rate(case, rate), plant, args.link, args.max_delay,
                                  say)}
-        say(f"area rate {r}: stable to {out['stable_to_s'] * 1e3:g} ms")
+        say(f"area rate {r}: " + ("unstable at 0 ms" if out["stable_to_s"] is None else
+                                   f"stable to {out['stable_to_s'] * 1e3:g} ms"))
         results["rows"].append(out)
     if args.figure:
         figure(results, args.figure)
