@@ -25,8 +25,15 @@ from pathlib import Path
 import numpy as np
 from common import emit  # bench/common.py (scripts run from bench/)
 
-from agents.lqr import integrator_lqr_gain
-from eagc.margins import LINK_CLASSES, delay_margin, discrete_plant, loop_modes, mode_frequency, sampled_loop
+from eagc.margins import (
+    LINK_CLASSES,
+    area_loop_rates,
+    delay_margin,
+    discrete_plant,
+    loop_modes,
+    mode_frequency,
+    sampled_loop,
+)
 from topology import load_case
 from topology.load import build_case
 from topology.periods import periods_of
@@ -43,15 +50,9 @@ def with_area_rate(case, rate: float | None):
     return build_case(raw, case.source)
 
 
-def area_rates(case) -> list[float]:
-    """Each area's sum(K_r), 1/s."""
-    return [float(integrator_lqr_gain(case.areas.Q_area[a], case.gens.R[case.area_gens(a)]).sum())
-            for a in range(case.n_areas)]
-
-
 def row(case, plant, link: str, cap_s: float, say) -> dict:
     per = periods_of(case)
-    rates = area_rates(case)
+    rates = area_loop_rates(case).tolist()
     t0 = time.perf_counter()
     m0 = loop_modes(sampled_loop(case, "eagc", None, plant), vectors=False)
     mg = delay_margin(case, "eagc", link, cap_s, plant=plant, progress=say)

@@ -33,6 +33,7 @@ import numpy as np
 import scipy.linalg as la
 import scipy.sparse.linalg as sla
 
+from agents.lqr import integrator_lqr_gain
 from eagc.controllers import CONTROL_MODES, build_controllers
 from eagc.modefit import frequency_hz, growth_rate
 from plant_sim.measure import area_measurements, generator_measurements
@@ -68,6 +69,14 @@ LINK_CLASSES: dict[str, tuple[str, ...]] = {
     "setpoint": ("cmd",),  # the commands (AGC set points) an area sends its units
 }
 LINK_KEYS = {"zc": "*/zc", "cmd": "*/cmd/*", "tie": "*/tie", "zr": "*/zr", "us": "*/us/*"}
+
+
+def area_loop_rates(case: Case) -> np.ndarray:
+    """Each area's sum(K_r), 1/s: the rate its LQR (eq. 12) closes dz_r/dt = -sum(K_r) z_r at,
+    sqrt(Q_r sum(1/R_i)). The delay an E-AGC loop holds falls as the fastest of them rises
+    (docs/results.md)."""
+    return np.array([integrator_lqr_gain(case.areas.Q_area[a], case.gens.R[case.area_gens(a)]
+                                         ).sum() for a in range(case.n_areas)], float)
 
 
 def class_keys(link_class: str) -> list[str]:

@@ -60,14 +60,13 @@ def _mode_rows(m, n: int, loop) -> list[dict]:
 
 def _area_rates(case, control: str) -> dict[str, float]:
     """Each area's sum(K_r) (1/s) under an E-AGC control; {} for the others."""
-    from agents.lqr import integrator_lqr_gain
+    from eagc.margins import area_loop_rates
     from topology.periods import CONTROL_MODES
 
     if CONTROL_MODES[control].base != "eagc":
         return {}
-    return {str(aid): round(float(integrator_lqr_gain(
-        case.areas.Q_area[a], case.gens.R[case.area_gens(a)]).sum()), 6)
-        for a, aid in enumerate(case.areas.ids)}
+    return {str(aid): round(float(r), 6) for aid, r in zip(case.areas.ids, area_loop_rates(case),
+                                                           strict=True)}
 
 
 def main(args: argparse.Namespace) -> int:
