@@ -30,7 +30,6 @@ from eagc.margins import (
     area_loop_rates,
     delay_margin,
     discrete_plant,
-    loop_modes,
     mode_frequency,
     sampled_loop,
 )
@@ -54,23 +53,21 @@ def row(case, plant, link: str, cap_s: float, say) -> dict:
     per = periods_of(case)
     rates = area_loop_rates(case).tolist()
     t0 = time.perf_counter()
-    m0 = loop_modes(sampled_loop(case, "eagc", None, plant), vectors=False)
     mg = delay_margin(case, "eagc", link, cap_s, plant=plant, progress=say)
     out = {"area_rate_per_s": [round(r, 4) for r in rates],
            "max_rate_times_area_period": round(max(rates) * per.area * per.tick, 4),
-           "radius_at_0": round(float(m0.radius), 6),
+           "radius_at_0": round(mg.radii[0], 6),  # the search's first step
            # None: unstable already without delay (no margin)
            "stable_to_s": None if mg.stable_ticks < 0 else round(mg.margin_s, 6),
            "onset_s": None if mg.onset_s is None else round(mg.onset_s, 6), "onset_mode": None}
     if mg.onset_modes is not None:
         loop = sampled_loop(case, "eagc", dict.fromkeys(LINK_CLASSES[link], mg.onset_ticks),
                             plant)
-        vec = mg.onset_modes.vectors[:, 0] if mg.onset_modes.vectors is not None else None
+        vec = mg.onset_modes.vectors[:, 0]
         names = loop.names()
-        top = [] if vec is None else [names[k] for k in np.argsort(-np.abs(vec))[:3]]
         out["onset_mode"] = {"rate_per_s": round(float(mg.onset_modes.rate[0]), 4),
-                             "freq_hz": None if vec is None else round(mode_frequency(loop, vec), 3),
-                             "states": top}
+                             "freq_hz": round(mode_frequency(loop, vec), 3),
+                             "states": [names[k] for k in np.argsort(-np.abs(vec))[:3]]}
     out["wall_s"] = round(time.perf_counter() - t0, 1)
     return out
 

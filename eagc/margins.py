@@ -586,6 +586,7 @@ class Margin:
     onset_ticks: int | None  # smallest delay found unstable (None: stable up to the search cap)
     tick: float
     onset_modes: LoopModes | None = None
+    radii: dict[int, float] = field(default_factory=dict)  # delay tried (ticks) -> spectral radius
 
     @property
     def margin_s(self) -> float:
@@ -615,19 +616,21 @@ def delay_margin(case: Case, control: str, link_class: str, max_s: float = 10.0,
         out.update(dict.fromkeys(links, d))
         return out
 
+    radii: dict[int, float] = {}
+
     def unstable(d: int) -> bool:
-        radius = spectral_radius(case, control, delays(d), plant)
+        radius = radii[d] = spectral_radius(case, control, delays(d), plant)
         if progress:
             progress(f"{link_class}: {d * per.tick * 1e3:g} ms, spectral radius {radius:.6f}")
         return radius > STABLE_RADIUS
 
     if unstable(0):
-        return Margin(link_class, -1, 0, per.tick)
+        return Margin(link_class, -1, 0, per.tick, radii=radii)
     lo, hi = 0, 1
     while not unstable(hi):
         lo = hi
         if hi >= cap:
-            return Margin(link_class, cap, None, per.tick)
+            return Margin(link_class, cap, None, per.tick, radii=radii)
         hi = min(2 * hi, cap)
     while hi - lo > 1:
         mid = (lo + hi) // 2
@@ -636,7 +639,7 @@ def delay_margin(case: Case, control: str, link_class: str, max_s: float = 10.0,
         else:
             lo = mid
     modes = loop_modes(sampled_loop(case, control, delays(hi), plant), k=6)
-    return Margin(link_class, lo, hi, per.tick, modes)
+    return Margin(link_class, lo, hi, per.tick, modes, radii)
 
 
 def linear_response(loop: SampledLoop, d: np.ndarray, step_tick: int, n_ticks: int

@@ -153,6 +153,8 @@ def test_a_margin_search_tells_each_delay_it_tries(monkeypatch, capsys):
     assert m.onset_ticks is not None and tried[m.onset_ticks] > 1.0
     assert tried[m.stable_ticks] <= 1.0
     assert all(r <= 1.0 for d, r in tried.items() if d <= m.stable_ticks)
+    assert m.radii.keys() == tried.keys()  # and the margin keeps what it said
+    assert all(abs(m.radii[d] - r) <= 5e-7 for d, r in tried.items())
     monkeypatch.setattr(verbs, "PROGRESS_AFTER_S", 0.0)
     show = verbs.slow_steps("eagc margins")
     show(said[0])

@@ -90,7 +90,8 @@ def main(args: argparse.Namespace) -> int:
         from plant_sim.phasor import with_network
 
         case = with_network(case, args.network)
-    per = periods_of(with_control_mode(case, args.control))
+    run_case = with_control_mode(case, args.control)  # as the control runs it: its Q_r, periods
+    per = periods_of(run_case)
     classes = classes_for(args.control)
     if args.link:
         classes = [c.strip() for c in args.link.split(",") if c.strip()]
@@ -105,8 +106,7 @@ def main(args: argparse.Namespace) -> int:
     progress = slow_steps("eagc margins")
     progress(f"linearising the plant ({case.gens.n} units)")
     try:
-        plant = discrete_plant(with_control_mode(case, args.control), per.tick,
-                               progress=progress)
+        plant = discrete_plant(run_case, per.tick, progress=progress)
     except TimescaleError as exc:
         raise UsageError(f"{case.name}: {exc}") from None
     progress(f"the closed loop's eigenvalues ({len(plant.mu)} plant modes)")
@@ -131,7 +131,7 @@ def main(args: argparse.Namespace) -> int:
            "n_states": loop.n, "plant_modes_kept": len(plant.mu), "plant_modes_fast": plant.n_fast,
            "plant_modes_hidden": plant.n_hidden, "spectral_radius": m.radius,
            "stable": m.radius <= 1.0 + 1e-9, "modes": rows, "margins": margins}
-    rates = _area_rates(with_control_mode(case, args.control), args.control)
+    rates = _area_rates(run_case, args.control)
     if rates:
         out["area_rate_per_s"] = rates
     if args.json:
