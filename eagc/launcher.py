@@ -14,6 +14,7 @@ lock-step at once: it waits for the restart tick itself, and the plant waits for
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
 import os
@@ -490,9 +491,11 @@ def _stop_all(children: dict[str, Child], grace_s: float = STOP_GRACE_S) -> None
     if "recorder" in children:
         order.append(children["recorder"])
     for c in order:
+        # a child may end (and be reaped) between the check and the signal: nothing to stop
         if c.proc.is_alive():
-            os.kill(c.proc.pid, signal.SIGTERM)
-            os.kill(c.proc.pid, signal.SIGCONT)  # a stopped (SIGSTOP) one takes it too
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(c.proc.pid, signal.SIGTERM)
+                os.kill(c.proc.pid, signal.SIGCONT)  # a stopped (SIGSTOP) one takes it too
         if c.name == "recorder":
             c.proc.join(grace_s)
     deadline = time.monotonic() + grace_s

@@ -656,3 +656,22 @@ def test_a_recorder_whose_run_never_comes_gives_up(router, tmp_path):
     assert "recorder: no message of run never within 4 s" in res.stderr
     assert time.monotonic() - t0 < 30
     assert open_recording(tmp_path / "r.mcap").message_count == 0  # a finished, empty file
+
+
+def test_stopping_a_child_that_ended_since_its_check_is_no_error():
+    """The launcher's stop sends SIGTERM to each child it found alive; one that ends and is
+    reaped in between (seen: a recorder ending under a burst of stop signals) is nothing to
+    stop, not a traceback."""
+    import multiprocessing as mp
+
+    from eagc.launcher import Child, _stop_all
+
+    proc = mp.get_context("spawn").Process(target=int)
+    proc.start()
+    proc.join()  # ended and reaped: its pid names no process now
+    with pytest.raises(ProcessLookupError):
+        os.kill(proc.pid, 0)
+    answers = iter([True])  # alive at the check, gone by the signal
+    proc.is_alive = lambda: next(answers, False)
+    _stop_all({"recorder": Child("recorder", proc)}, grace_s=0.5)
+
